@@ -1,0 +1,1 @@
+"""The `mocap` command line: argument parsing, progress and exit codes; the work is done in `mocap`."""

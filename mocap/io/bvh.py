@@ -1,0 +1,473 @@
+"""BVH (Biovision Hierarchy) reading and writing.
+
+Conventions (see docs/formats.md):
+- Rotation channels are Euler angles in degrees, intrinsic, applied in the listed order: ``Zrotation
+  Xrotation Yrotation`` means R = Rz(z) Rx(x) Ry(y). A joint may have 0 to 3 rotation channels.
+- Position channels replace the joint's OFFSET (for the root and for non-root joints alike), as Blender
+  and bvhio read them; missing position components keep the OFFSET's. Translation applies before rotation.
+- Files are in ``units`` (default centimetres) with ``up`` as the vertical axis (default Y). The reader
+  returns metres and Z-up (``to_units`` / ``to_up``); the writer converts back.
+- The grammar as real files use it: keywords in any case, tabs, CRLF / CR / LF line ends, braces on their
+  own lines or not, several ROOTs, joint names with spaces, ``:``, ``.`` or ``-``, numbers with a leading
+  ``+`` or an exponent, frames wrapped over several lines, a UTF-8 byte order mark.
+"""
+
+from __future__ import annotations
+
+import codecs
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from mocap.errors import FormatError, MocapError
+from mocap.io._numformat import format_fixed_rows
+from mocap.io._numparse import NumberSyntaxError, parse_floats
+from mocap.io.atomic import write_bytes_atomic
+from mocap.motion import Motion, change_units, change_up
+from mocap.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Skeleton, length_scale
+
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh"]
+
+_CHANNEL_CANON = {c.upper(): c for c in POSITION_CHANNELS + ROTATION_CHANNELS}
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+_MOTION_RE = re.compile(rb"(?i)(?:\A|\n|\r)[ \t]*MOTION[ \t]*(?=\r|\n|\Z)")
+_FRAMES_RE = re.compile(rb"(?i)\A[ \t]*frames[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
+_FRAME_TIME_RE = re.compile(rb"(?i)\A[ \t]*frame[ \t]+time[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
+_LINE_SPLIT = re.compile(r"\r\n|\r|\n")
+
+
+def _count_lines(b: bytes) -> int:
+    """Number of line breaks in ``b`` (CRLF, CR and LF each count once)."""
+    return b.count(b"\n") + b.count(b"\r") - b.count(b"\r\n")
+
+
+# ----------------------------------------------------------------------------------------------- reading
+
+
+def read_bvh(path: str | os.PathLike, *, units: str = "cm", up: str = "y", to_units: str = "m",
+             to_up: str = "z") -> Motion:
+    """Read a BVH file whose lengths are in ``units`` with ``up`` vertical; return a Motion in ``to_units``
+    and ``to_up`` (metres, Z-up by default). Raises FormatError naming the line for malformed files."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise MocapError(f"{path}: cannot read ({e.strerror or e})") from None
+    return parse_bvh(data, name=str(path), units=units, up=up, to_units=to_units, to_up=to_up)
+
+
+def parse_bvh(data: bytes | str, *, name: str = "<bvh>", units: str = "cm", up: str = "y",
+              to_units: str = "m", to_up: str = "z") -> Motion:
+    """Parse BVH text (see `read_bvh`)."""
+    length_scale(units, to_units)
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    if data.startswith(codecs.BOM_UTF8):
+        data = data[len(codecs.BOM_UTF8):]
+    m = _MOTION_RE.search(data)
+    if m is None:
+        if not data.strip():
+            raise FormatError(name, "empty file, expected a BVH file starting with HIERARCHY")
+        raise FormatError(name, "no MOTION section, expected a line 'MOTION' after the hierarchy",
+                          line=_count_lines(data) + 1)
+    head = data[: m.start() + (1 if m.group(0)[:1] in (b"\n", b"\r") else 0)]
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise FormatError(name, f"bytes that are not UTF-8 text ({head[e.start:e.start + 4]!r})",
+                          line=_count_lines(head[: e.start]) + 1) from None
+    skeleton, channel_lines = _parse_hierarchy(text, name, units, up)
+    motion_line = _count_lines(data[: m.end()]) + 1  # line number of 'MOTION'
+    rot, pos, frame_time = _parse_motion(data, m.end(), motion_line, skeleton, name)
+    motion = Motion(skeleton, rot, pos, frame_time)
+    return change_up(change_units(motion, to_units), to_up)
+
+
+def _parse_hierarchy(text: str, name: str, units: str, up: str):
+    names: list[str] = []
+    name_line: dict[str, int] = {}
+    parents: list[int] = []
+    offsets: list[list[float] | None] = []
+    channels: list[tuple[str, ...]] = []
+    end_parents: list[int] = []
+    end_offsets: list[list[float] | None] = []
+    stack: list[tuple[str, int, int]] = []  # (kind 'joint' | 'end', index, line opened)
+    pending: tuple | None = None
+    seen_hierarchy = False
+
+    def fail(line, msg):
+        raise FormatError(name, msg, line=line)
+
+    lineno = 0
+    for lineno, line in enumerate(_LINE_SPLIT.split(text), 1):
+        for piece in re.split(r"([{}])", line):
+            st = piece.strip()
+            if not st:
+                continue
+            if pending is not None:
+                if st != "{":
+                    fail(lineno, f"expected '{{' to open {pending[0]}, found {st[:40]!r}")
+                kind, label, parent, opened = pending
+                pending = None
+                if kind == "End Site":
+                    end_parents.append(parent)
+                    end_offsets.append(None)
+                    stack.append(("end", len(end_parents) - 1, opened))
+                else:
+                    if label in name_line:
+                        fail(opened, f"duplicate joint name {label!r} (first at line {name_line[label]})")
+                    name_line[label] = opened
+                    names.append(label)
+                    parents.append(parent)
+                    offsets.append(None)
+                    channels.append(())
+                    stack.append(("joint", len(names) - 1, opened))
+                continue
+            parts = st.split(None, 1)
+            word, rest = parts[0], (parts[1] if len(parts) > 1 else "")
+            kw = word.upper()
+            if not seen_hierarchy:
+                if kw != "HIERARCHY" or rest:
+                    fail(lineno, f"expected HIERARCHY at the start of the file, found {st[:40]!r}")
+                seen_hierarchy = True
+                continue
+            in_joint = bool(stack) and stack[-1][0] == "joint"
+            if kw in ("ROOT", "JOINT"):
+                label = rest.strip()
+                if not label:
+                    fail(lineno, f"{word} without a joint name")
+                if kw == "ROOT" and stack:
+                    fail(lineno, f"ROOT {label!r} inside the block of another joint (missing '}}'?)")
+                if kw == "JOINT" and not in_joint:
+                    fail(lineno, f"JOINT {label!r} outside a ROOT or JOINT block")
+                pending = (f"{word} {label!r}", label, stack[-1][1] if kw == "JOINT" else -1, lineno)
+            elif kw == "END":
+                if rest.strip().upper() != "SITE":
+                    fail(lineno, f"expected 'End Site', found {st[:40]!r}")
+                if not in_joint:
+                    fail(lineno, "End Site outside a ROOT or JOINT block")
+                pending = ("End Site", None, stack[-1][1], lineno)
+            elif kw == "OFFSET":
+                if not stack:
+                    fail(lineno, "OFFSET outside a ROOT, JOINT or End Site block")
+                vals = rest.split()
+                if len(vals) != 3:
+                    fail(lineno, f"OFFSET needs 3 numbers, found {len(vals)}")
+                xyz = [_number(v, lineno, name, "OFFSET") for v in vals]
+                kind, idx, _ = stack[-1]
+                target = offsets if kind == "joint" else end_offsets
+                if target[idx] is not None:
+                    fail(lineno, "second OFFSET in the same block")
+                target[idx] = xyz
+            elif kw == "CHANNELS":
+                if not in_joint:
+                    fail(lineno, "CHANNELS outside a ROOT or JOINT block")
+                toks = rest.split()
+                if not toks or not toks[0].isdigit():
+                    fail(lineno, f"CHANNELS needs a count, found {toks[0] if toks else 'nothing'!r}")
+                count = int(toks[0])
+                listed = toks[1:]
+                if len(listed) != count:
+                    fail(lineno, f"CHANNELS declares {count} channels but lists {len(listed)}")
+                canon = []
+                for c in listed:
+                    cc = _CHANNEL_CANON.get(c.upper())
+                    if cc is None:
+                        fail(lineno, f"unknown channel {c!r}, expected one of "
+                                     f"{' '.join(POSITION_CHANNELS + ROTATION_CHANNELS)}")
+                    if cc in canon:
+                        fail(lineno, f"channel {cc} listed twice")
+                    canon.append(cc)
+                j = stack[-1][1]
+                if channels[j]:
+                    fail(lineno, "second CHANNELS line in the same joint")
+                channels[j] = tuple(canon)
+            elif st == "}":
+                if not stack:
+                    fail(lineno, "unbalanced '}' (no open block)")
+                kind, idx, opened = stack.pop()
+                if (offsets if kind == "joint" else end_offsets)[idx] is None:
+                    what = f"joint {names[idx]!r}" if kind == "joint" else "End Site"
+                    fail(opened, f"{what} has no OFFSET")
+            elif st == "{":
+                fail(lineno, "unexpected '{' (expected ROOT, JOINT or End Site before it)")
+            else:
+                fail(lineno, f"unknown keyword {word[:40]!r}, expected ROOT, JOINT, End Site, OFFSET, "
+                             "CHANNELS or '}'")
+    if not seen_hierarchy:
+        fail(1, "expected HIERARCHY at the start of the file")
+    if pending is not None:
+        fail(pending[3], f"{pending[0]} is not followed by '{{'")
+    if stack:
+        kind, idx, opened = stack[-1]
+        what = f"joint {names[idx]!r}" if kind == "joint" else "End Site"
+        fail(opened, f"unbalanced braces: the block of {what} opened here is not closed before MOTION")
+    if not names:
+        fail(lineno, "no ROOT in the hierarchy")
+    skeleton = Skeleton(tuple(names), parents, offsets, tuple(channels), end_parents,
+                        np.array(end_offsets, dtype=np.float64).reshape(-1, 3), units=units, up=up)
+    return skeleton, name_line
+
+
+def _number(tok: str, line: int, name: str, what: str) -> float:
+    try:
+        v = float(tok)
+    except ValueError:
+        raise FormatError(name, f"{what}: expected a number, found {tok[:40]!r}", line=line) from None
+    if not np.isfinite(v):
+        raise FormatError(name, f"{what}: expected a finite number, found {tok[:40]!r}", line=line)
+    return v
+
+
+def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: str):
+    # Skip the rest of the MOTION line.
+    rest = data[pos:]
+    line = motion_line
+
+    def skip_blank(rest, line):
+        blank = re.match(rb"(?:[ \t]*(?:\r\n|\r|\n))+", rest)
+        if blank is None:
+            return rest, line
+        return rest[blank.end():], line + _count_lines(blank.group(0))
+
+    rest, line = skip_blank(rest, line)
+    m = _FRAMES_RE.match(rest)
+    if m is None:
+        raise FormatError(name, "expected 'Frames: N' after MOTION", line=line)
+    try:
+        n_frames = int(m.group(1))
+    except ValueError:
+        n_frames = -1
+    if n_frames < 0:
+        raise FormatError(name, f"Frames: expected a whole number >= 0, found {m.group(1)[:40]!r}", line=line)
+    rest, line = skip_blank(rest[m.end():], line + 1)
+    m = _FRAME_TIME_RE.match(rest)
+    if m is None:
+        raise FormatError(name, "expected 'Frame Time: SECONDS' after 'Frames:'", line=line)
+    tok = m.group(1).decode("ascii", "replace")
+    try:
+        frame_time = float(tok)
+    except ValueError:
+        frame_time = float("nan")
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise FormatError(name, f"Frame Time: expected a positive number of seconds, found {tok[:40]!r}",
+                          line=line)
+    body = rest[m.end():]
+    first_line = line + 1
+    n_ch = sk.n_channels
+    expected = n_frames * n_ch
+    # A lying header cannot make us allocate: everything below is bounded by the size of the text.
+    try:
+        values = parse_floats(body)
+    except NumberSyntaxError as e:
+        raise FormatError(name, f"expected a number, found {e.token[:40].decode('utf-8', 'replace')!r}",
+                          line=first_line + _count_lines(body[: e.offset])) from None
+    if values.size != expected:
+        if values.size < expected:
+            done = values.size // n_ch if n_ch else 0
+            raise FormatError(
+                name, f"truncated MOTION: Frames: {n_frames} x {n_ch} channels needs {expected} numbers, "
+                      f"found {values.size} (frame {done + 1} incomplete or missing)",
+                line=first_line + _count_lines(body.rstrip()))
+        raise FormatError(
+            name, f"MOTION has more numbers than Frames: {n_frames} x {n_ch} channels = {expected} "
+                  f"(found {values.size})",
+            line=first_line + _count_lines(body[: _token_offset(body, expected)]))
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raise FormatError(name, "number out of range (not finite)",
+                          line=first_line + _count_lines(body[: _token_offset(body, int(bad[0]))]))
+    return _channels_to_motion(values.reshape(n_frames, n_ch), sk) + (frame_time,)
+
+
+def _token_offset(body: bytes, k: int) -> int:
+    """Byte offset of the k-th whitespace-separated token (error reporting only)."""
+    for i, m in enumerate(re.finditer(rb"\S+", body)):
+        if i == k:
+            return m.start()
+    return len(body)
+
+
+def _channel_columns(channels) -> tuple[dict[str, list], list, list, list]:
+    """Column bookkeeping: rotation groups {order: [(joint, cols)]} and position (k, axis, col) triples."""
+    groups: dict[str, list] = {}
+    pk, pa, pc = [], [], []
+    col = 0
+    k = 0
+    for j, ch in enumerate(channels):
+        rcols = [col + i for i, c in enumerate(ch) if c in ROTATION_CHANNELS]
+        order = "".join(c[0] for c in ch if c in ROTATION_CHANNELS)
+        if order:
+            groups.setdefault(order, []).append((j, rcols))
+        has_pos = False
+        for i, c in enumerate(ch):
+            if c in POSITION_CHANNELS:
+                pk.append(k)
+                pa.append(_AXIS[c[0]])
+                pc.append(col + i)
+                has_pos = True
+        k += has_pos
+        col += len(ch)
+    return groups, pk, pa, pc
+
+
+def _is_euler_sequence(order: str) -> bool:
+    return len(order) == 3 and order[0] != order[1] and order[1] != order[2]
+
+
+def _channels_to_motion(values: np.ndarray, sk: Skeleton):
+    from mocap.rotations import quat_from_axis_angle, quat_from_euler, quat_identity, quat_mul
+
+    n_frames = values.shape[0]
+    rot = np.broadcast_to(quat_identity(), (n_frames, sk.n_joints, 4)).copy()
+    groups, pk, pa, pc = _channel_columns(sk.channels)
+    for order, items in groups.items():
+        joints = [j for j, _ in items]
+        angles = values[:, [c for _, c in items]]  # (F, n, len(order)) degrees
+        if _is_euler_sequence(order):
+            q = quat_from_euler(angles, order, degrees=True)
+        else:  # one or two rotation channels (or a repeated axis): compose the elementary rotations
+            q = quat_identity((n_frames, len(joints)))
+            for i, letter in enumerate(order):
+                axis = np.eye(3)[_AXIS[letter]]
+                q = quat_mul(q, quat_from_axis_angle(axis, np.deg2rad(angles[..., i])))
+        rot[:, joints] = q
+    pj = sk.position_joints
+    pos = np.broadcast_to(sk.offsets[pj], (n_frames, pj.size, 3)).copy()
+    if pk:
+        pos[:, pk, pa] = values[:, pc]
+    return rot, pos
+
+
+# ----------------------------------------------------------------------------------------------- writing
+
+
+def write_bvh(motion: Motion, path: str | os.PathLike, *, order: str | None = None, precision: int = 6,
+              units: str = "cm", up: str = "y", overwrite: bool = True) -> Path:
+    """Write ``motion`` as BVH in ``units`` with ``up`` vertical, atomically (see `format_bvh`)."""
+    return write_bytes_atomic(path, format_bvh(motion, order=order, precision=precision, units=units, up=up),
+                              overwrite=overwrite)
+
+
+def format_bvh(motion: Motion, *, order: str | None = None, precision: int = 6, units: str = "cm",
+               up: str = "y") -> bytes:
+    """BVH text of ``motion``.
+
+    Each joint keeps its channel layout; ``order`` (e.g. 'ZXY') replaces the order of every joint that
+    has three rotation channels. Euler angles are continuous over time (of the equivalent triples, the
+    one closest to the previous frame: no jump over 180 degrees), written with ``precision`` decimals.
+    Joints are written depth first. Output is deterministic.
+    """
+    if not 0 <= int(precision) <= 12:
+        raise ValueError(f"precision must be between 0 and 12 decimals, not {precision}")
+    m = change_up(change_units(motion, units), up)
+    sk = m.skeleton
+    channels = sk.channels if order is None else _reorder(sk.channels, order)
+    dfs = _depth_first(sk)
+    # Columns follow the depth-first joint order of the written hierarchy.
+    values = _motion_to_channels(m, channels)
+    col_start = np.concatenate([[0], np.cumsum([len(c) for c in channels])])
+    cols = np.concatenate([np.arange(col_start[j], col_start[j + 1]) for j in dfs]) if dfs else []
+    values = values[:, cols]
+    header = _format_hierarchy(sk, channels, dfs)
+    motion_head = f"MOTION\nFrames: {m.n_frames}\nFrame Time: {m.frame_time!r}\n"
+    if values.shape[1] == 0:
+        body = b"\n" * m.n_frames
+    else:
+        body = format_fixed_rows(values, int(precision))
+    return header.encode("utf-8") + motion_head.encode("ascii") + body
+
+
+def _reorder(channels, order: str):
+    seq = order.upper()
+    if not _is_euler_sequence(seq) or set(seq) != {"X", "Y", "Z"}:
+        raise ValueError(f"rotation order must be a permutation of XYZ such as ZXY, not {order!r}")
+    out = []
+    for ch in channels:
+        rot = [c for c in ch if c in ROTATION_CHANNELS]
+        if len(rot) == 3:
+            new = iter(f"{a}rotation" for a in seq)
+            ch = tuple(next(new) if c in ROTATION_CHANNELS else c for c in ch)
+        out.append(tuple(ch))
+    return tuple(out)
+
+
+def _depth_first(sk: Skeleton) -> list[int]:
+    children: list[list[int]] = [[] for _ in range(sk.n_joints)]
+    for j, p in enumerate(sk.parents):
+        if p >= 0:
+            children[p].append(j)
+    order: list[int] = []
+    stack = [int(r) for r in sk.roots[::-1]]
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack.extend(children[j][::-1])
+    return order
+
+
+def _motion_to_channels(m: Motion, channels) -> np.ndarray:
+    from mocap.rotations import quat_to_euler_continuous
+
+    sk = m.skeleton
+    values = np.zeros((m.n_frames, sum(len(c) for c in channels)))
+    groups, pk, pa, pc = _channel_columns(channels)
+    for order, items in groups.items():
+        joints = [j for j, _ in items]
+        cols = [c for _, c in items]
+        q = m.rotations[:, joints]
+        if _is_euler_sequence(order):
+            angles = quat_to_euler_continuous(q, order, axis=0, degrees=True)
+        elif len(order) == 2:
+            # Project onto the two channels: decompose with the third axis last and drop it.
+            third = ({"X", "Y", "Z"} - set(order)).pop()
+            angles = quat_to_euler_continuous(q, order + third, axis=0, degrees=True)[..., :2]
+        else:
+            angles = np.empty(q.shape[:-1] + (len(order),))
+            for i, letter in enumerate(order):  # one channel: the twist about that axis
+                a = _AXIS[letter]
+                twist = np.rad2deg(2.0 * np.arctan2(q[..., 1 + a], q[..., 0]))
+                angles[..., i] = np.unwrap(twist, period=360.0, axis=0)
+        values[:, np.asarray(cols)] = angles
+    if pk:
+        values[:, pc] = m.positions[:, pk, pa]
+    return values
+
+
+def _fmt_length(x: float) -> str:
+    # Exact shortest round trip, without an exponent (some BVH readers cannot parse one).
+    return np.format_float_positional(float(x), trim="-") if x != 0 else "0"
+
+
+def _format_hierarchy(sk: Skeleton, channels, dfs: list[int]) -> str:
+    out = ["HIERARCHY"]
+    ends_of: list[list[int]] = [[] for _ in range(sk.n_joints)]
+    for e, j in enumerate(sk.end_parents):
+        ends_of[j].append(e)
+    depth = sk.depth
+    open_stack: list[int] = []
+
+    def close_until(d):
+        while open_stack and depth[open_stack[-1]] >= d:
+            j = open_stack.pop()
+            ind = "\t" * int(depth[j])
+            for e in ends_of[j]:
+                off = " ".join(_fmt_length(v) for v in sk.end_offsets[e])
+                out.extend([f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {off}", f"{ind}\t}}"])
+            out.append(f"{ind}}}")
+
+    for j in dfs:
+        d = int(depth[j])
+        close_until(d)
+        ind = "\t" * d
+        kw = "ROOT" if sk.parents[j] < 0 else "JOINT"
+        out.append(f"{ind}{kw} {sk.names[j]}")
+        out.append(f"{ind}{{")
+        out.append(f"{ind}\tOFFSET {' '.join(_fmt_length(v) for v in sk.offsets[j])}")
+        if channels[j]:
+            out.append(f"{ind}\tCHANNELS {len(channels[j])} {' '.join(channels[j])}")
+        open_stack.append(j)
+    close_until(0)
+    return "\n".join(out) + "\n"

@@ -1,0 +1,112 @@
+"""Forward kinematics: world rotations and positions of every joint for every frame at once.
+
+One implementation for numpy and JAX (jit-able, differentiable with respect to rotations and positions).
+There is no loop over frames: joints are processed one depth level at a time (all joints with the same
+number of ancestors together), so a 60-joint skeleton costs about 10 batched steps.
+
+    world_rot[j] = world_rot[parent] * local_rot[j]
+    world_pos[j] = world_pos[parent] + world_rot[parent] (local_pos[j])
+
+where local_pos is the joint's rest offset, or its position channels where it has them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from mocap.rotations import quat_apply, quat_mul
+from mocap.rotations._backend import namespace
+from mocap.skeleton import Skeleton
+
+__all__ = ["forward_kinematics", "end_site_positions", "local_positions"]
+
+
+@dataclass(frozen=True)
+class _Plan:
+    levels: tuple[tuple[np.ndarray, np.ndarray], ...]  # per depth level: (joints, index of parent in level-1)
+    inverse: np.ndarray  # (J,) position of each joint in the concatenation of the levels
+    gather: np.ndarray  # (J,) index into concat(offsets, positions) giving each joint's local position
+
+
+@lru_cache(maxsize=64)
+def _plan_cached(parents: bytes, position_joints: bytes, n: int) -> _Plan:
+    par = np.frombuffer(parents, np.int64)
+    pj = np.frombuffer(position_joints, np.int64)
+    depth = np.zeros(n, np.int64)
+    for j in range(n):
+        if par[j] >= 0:
+            depth[j] = depth[par[j]] + 1
+    levels = []
+    order = []
+    prev = None
+    for d in range(int(depth.max()) + 1 if n else 0):
+        joints = np.flatnonzero(depth == d)
+        if prev is None:
+            pidx = np.zeros(0, np.int64)
+        else:
+            where = {int(j): i for i, j in enumerate(prev)}
+            pidx = np.array([where[int(p)] for p in par[joints]], np.int64)
+        levels.append((joints, pidx))
+        order.append(joints)
+        prev = joints
+    order = np.concatenate(order) if order else np.zeros(0, np.int64)
+    inverse = np.empty(n, np.int64)
+    inverse[order] = np.arange(n)
+    gather = np.arange(n)
+    gather[pj] = n + np.arange(pj.size)
+    return _Plan(tuple(levels), inverse, gather)
+
+
+def _plan(skeleton: Skeleton) -> _Plan:
+    return _plan_cached(skeleton.parents.tobytes(), skeleton.position_joints.tobytes(), skeleton.n_joints)
+
+
+def local_positions(skeleton: Skeleton, positions):
+    """(..., J, 3) each joint's local position from the (..., P, 3) position-channel values."""
+    xp = namespace(positions)
+    positions = xp.asarray(positions)
+    offsets = xp.asarray(skeleton.offsets, dtype=positions.dtype)
+    lead = positions.shape[:-2]
+    full = xp.concatenate([xp.broadcast_to(offsets, lead + offsets.shape), positions], axis=-2)
+    return full[..., _plan(skeleton).gather, :]
+
+
+def forward_kinematics(skeleton: Skeleton, rotations, positions):
+    """World rotations (..., J, 4) and positions (..., J, 3).
+
+    rotations: (..., J, 4) local unit quaternions (w, x, y, z); positions: (..., P, 3) values of the
+    position channels of ``skeleton.position_joints`` (P may be 0). Any leading batch shape (frames, ...).
+    """
+    xp = namespace(rotations, positions)
+    if xp is np:
+        rotations = np.asarray(rotations, dtype=np.float64)
+        positions = np.asarray(positions, dtype=np.float64)
+    plan = _plan(skeleton)
+    lpos = local_positions(skeleton, positions)
+    wq_levels = []
+    wp_levels = []
+    for level, (joints, pidx) in enumerate(plan.levels):
+        lq = rotations[..., joints, :]
+        lp = lpos[..., joints, :]
+        if level == 0:
+            wq, wp = lq, lp
+        else:
+            pq = wq_levels[-1][..., pidx, :]
+            wq = quat_mul(pq, lq)
+            wp = wp_levels[-1][..., pidx, :] + quat_apply(pq, lp)
+        wq_levels.append(wq)
+        wp_levels.append(wp)
+    wq = xp.concatenate(wq_levels, axis=-2)[..., plan.inverse, :]
+    wp = xp.concatenate(wp_levels, axis=-2)[..., plan.inverse, :]
+    return wq, wp
+
+
+def end_site_positions(skeleton: Skeleton, world_rotations, world_positions):
+    """(..., E, 3) world positions of the end sites, from the joints' world rotations and positions."""
+    par = skeleton.end_parents
+    xp = namespace(world_rotations, world_positions)
+    offsets = xp.asarray(skeleton.end_offsets)
+    return world_positions[..., par, :] + quat_apply(world_rotations[..., par, :], offsets)

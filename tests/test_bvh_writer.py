@@ -1,0 +1,144 @@
+"""The BVH writer: continuity, options (order, precision, units, up), determinism, atomic output."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from bvh_reference import reference_read
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_bvh_grammar import CANONICAL
+
+from mocap.errors import MocapError
+from mocap.io.bvh import format_bvh, parse_bvh, write_bvh
+from mocap.motion import Motion
+from mocap.rotations import quat_from_axis_angle, quat_from_euler
+from mocap.skeleton import Skeleton
+
+
+def _spin_motion(order="ZXY", turns=2.0, n=145):
+    sk = Skeleton(("root", "child"), [-1, 0], [[0, 0, 0], [0, 0, 0.5]],
+                  (("Xposition", "Yposition", "Zposition") + tuple(f"{a}rotation" for a in order),
+                   tuple(f"{a}rotation" for a in order)), [1], [[0, 0, 0.2]], units="m", up="z")
+    ang = np.linspace(0, 2 * np.pi * turns, n)
+    q_root = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), ang)
+    q_child = quat_from_euler(np.stack([ang * 0.5, np.full(n, 0.3), -ang], -1), "XYZ")
+    rot = np.stack([q_root, q_child], 1)
+    pos = np.zeros((n, 1, 3))
+    return Motion(sk, rot, pos, 1 / 120)
+
+
+def test_720_degree_spin_written_as_a_ramp():
+    m = _spin_motion()
+    out = format_bvh(m, units="m", up="z").decode()
+    *_, values = reference_read(out)
+    spin = values[:, 3]  # Zrotation of the root (Z-up file): the spin itself
+    assert np.abs(np.diff(spin)).max() < 6.0
+    assert spin[-1] == pytest.approx(720.0, abs=1e-6)
+    assert np.abs(np.diff(values[:, 3:], axis=0)).max() < 180.0
+
+
+def test_gimbal_lock_gives_finite_consistent_angles():
+    n = 50
+    sk = Skeleton(("j",), [-1], [[0, 0, 0]], (("Zrotation", "Xrotation", "Yrotation"),), units="m", up="z")
+    t = np.linspace(-1, 1, n)
+    ang = np.stack([0.5 * t, np.full(n, np.pi / 2), 0.3 + 0.2 * t], -1)  # middle angle exactly 90 degrees
+    m = Motion(sk, quat_from_euler(ang, "ZXY")[:, None], np.zeros((n, 0, 3)), 0.01)
+    *_, values = reference_read(format_bvh(m, units="m", up="z", precision=9).decode())
+    assert np.all(np.isfinite(values))
+    assert np.abs(np.diff(values, axis=0)).max() < 5.0
+    back = parse_bvh(format_bvh(m, units="m", up="z", precision=9), units="m", up="z")
+    d = np.abs(np.sum(back.rotations * m.rotations, -1))
+    assert np.all(d > 1 - 1e-12)
+
+
+@pytest.mark.parametrize("order", ["XYZ", "YZX", "ZYX", "XZY"])
+def test_order_option_keeps_world_positions(order):
+    m = parse_bvh(CANONICAL)
+    out = format_bvh(m, order=order)
+    m2 = parse_bvh(out)
+    sk2 = m2.skeleton
+    assert sk2.rotation_order(sk2.index("Spine")) == order
+    assert sk2.rotation_order(sk2.index("LeftFoot")) == "ZY"  # joints with fewer channels keep theirs
+    np.testing.assert_allclose(m2.world_positions(), m.world_positions(), atol=1e-7)
+
+
+def test_precision_units_and_up_options():
+    m = parse_bvh(CANONICAL)
+    out = format_bvh(m, precision=2).decode()
+    first = out.split("Frame Time: 0.0333333\n")[1].split("\n")[0].split()
+    assert all(len(x.split(".")[1]) == 2 for x in first)
+    mm = parse_bvh(format_bvh(m, units="mm"), units="mm")
+    np.testing.assert_allclose(mm.world_positions(), m.world_positions(), atol=1e-9)
+    zup = parse_bvh(format_bvh(m, up="z"), up="z")
+    np.testing.assert_allclose(zup.world_positions(), m.world_positions(), atol=1e-8)
+    with pytest.raises(ValueError):
+        format_bvh(m, order="XXY")
+    with pytest.raises(ValueError):
+        format_bvh(m, precision=13)
+
+
+def test_frame_time_written_to_round_trip():
+    for ft in (1 / 120, 0.0333333, 1 / 30, 0.01):
+        m = parse_bvh(CANONICAL).replace(frame_time=ft)
+        assert parse_bvh(format_bvh(m)).frame_time == ft
+
+
+def test_atomic_write_and_force(tmp_path):
+    m = parse_bvh(CANONICAL)
+    p = tmp_path / "out.bvh"
+    write_bvh(m, p)
+    first = p.read_bytes()
+    with pytest.raises(MocapError, match="already exists"):
+        write_bvh(m, p, overwrite=False)
+    assert p.read_bytes() == first
+    write_bvh(m, p, precision=3)
+    assert p.read_bytes() != first
+    assert [x.name for x in tmp_path.iterdir()] == ["out.bvh"]  # no temporary file left behind
+    bad = Motion(m.skeleton, m.rotations, np.full_like(m.positions, np.nan), m.frame_time)
+    with pytest.raises(ValueError):
+        write_bvh(bad, p)
+    assert [x.name for x in tmp_path.iterdir()] == ["out.bvh"]
+
+
+@st.composite
+def _motions(draw):
+    n_joints = draw(st.integers(1, 6))
+    parents = [-1] + [draw(st.integers(0, j - 1)) for j in range(1, n_joints)]
+    orders = ["XYZ", "ZXY", "YXZ", "ZYX", "X", "ZY", ""]
+    channels = []
+    for j in range(n_joints):
+        o = draw(st.sampled_from(orders))
+        pos = ("Xposition", "Yposition", "Zposition") if j == 0 or draw(st.booleans()) else ()
+        channels.append(pos + tuple(f"{a}rotation" for a in o))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    n = draw(st.integers(1, 20))
+    offsets = rng.normal(size=(n_joints, 3))
+    sk = Skeleton(tuple(f"j {k}:x" for k in range(n_joints)), parents, offsets, tuple(channels),
+                  units="m", up="z")
+    # Rotations that the channels can represent exactly.
+    rot = np.zeros((n, n_joints, 4))
+    for j in range(n_joints):
+        o = sk.rotation_order(j)
+        ang = rng.uniform(-3, 3, size=(n, len(o)))
+        q = np.tile([1.0, 0, 0, 0], (n, 1))
+        from mocap.rotations import quat_mul
+
+        for i, a in enumerate(o):
+            q = quat_mul(q, quat_from_axis_angle(np.eye(3)["XYZ".index(a)], ang[:, i]))
+        rot[:, j] = q
+    pos = rng.normal(size=(n, len(sk.position_joints), 3))
+    return Motion(sk, rot, pos, draw(st.sampled_from([1 / 24, 1 / 120, 0.0333333])))
+
+
+@settings(max_examples=60, deadline=None)
+@given(_motions())
+def test_round_trip_property(m):
+    out = format_bvh(m, units="m", up="z", precision=10)
+    back = parse_bvh(out, units="m", up="z")
+    assert back.skeleton.names == m.skeleton.names
+    assert back.frame_time == m.frame_time
+    np.testing.assert_allclose(back.world_positions(), m.world_positions(), atol=1e-8)
+    dots = np.abs(np.sum(back.rotations * m.rotations, -1))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-12)
+    assert format_bvh(back, units="m", up="z", precision=10) == out
