@@ -27,7 +27,8 @@ __all__ = ["forward_kinematics", "end_site_positions", "local_positions"]
 @dataclass(frozen=True)
 class _Plan:
     levels: tuple[tuple[np.ndarray, np.ndarray], ...]  # per depth level: (joints, index of parent in level-1)
-    inverse: np.ndarray  # (J,) position of each joint in the concatenation of the levels
+    order: np.ndarray  # (J,) joints sorted by level (the concatenation of the levels)
+    inverse: np.ndarray  # (J,) position of each joint in ``order``
     gather: np.ndarray  # (J,) index into concat(offsets, positions) giving each joint's local position
 
 
@@ -57,7 +58,7 @@ def _plan_cached(parents: bytes, position_joints: bytes, n: int) -> _Plan:
     inverse[order] = np.arange(n)
     gather = np.arange(n)
     gather[pj] = n + np.arange(pj.size)
-    return _Plan(tuple(levels), inverse, gather)
+    return _Plan(tuple(levels), order, inverse, gather)
 
 
 def _plan(skeleton: Skeleton) -> _Plan:
@@ -81,10 +82,10 @@ def forward_kinematics(skeleton: Skeleton, rotations, positions):
     position channels of ``skeleton.position_joints`` (P may be 0). Any leading batch shape (frames, ...).
     """
     xp = namespace(rotations, positions)
-    if xp is np:
-        rotations = np.asarray(rotations, dtype=np.float64)
-        positions = np.asarray(positions, dtype=np.float64)
     plan = _plan(skeleton)
+    if xp is np:
+        return _forward_kinematics_numpy(plan, skeleton, np.asarray(rotations, dtype=np.float64),
+                                         np.asarray(positions, dtype=np.float64))
     lpos = local_positions(skeleton, positions)
     wq_levels = []
     wp_levels = []
@@ -101,6 +102,52 @@ def forward_kinematics(skeleton: Skeleton, rotations, positions):
         wp_levels.append(wp)
     wq = xp.concatenate(wq_levels, axis=-2)[..., plan.inverse, :]
     wp = xp.concatenate(wp_levels, axis=-2)[..., plan.inverse, :]
+    return wq, wp
+
+
+def _forward_kinematics_numpy(plan: _Plan, skeleton: Skeleton, rotations: np.ndarray, positions: np.ndarray):
+    """The same recursion on numpy arrays in component-major layout ((4, J, N) and (3, J, N), frames last
+    and contiguous) with joints sorted by level so each level is a slice: about twice as fast as working
+    on interleaved (N, J, 4) arrays."""
+    lead = rotations.shape[:-2]
+    n_joints = rotations.shape[-2]
+    order = plan.order
+    q = rotations.reshape(-1, n_joints, 4).transpose(2, 1, 0)[:, order]  # one gathering copy
+    t = np.empty((3, n_joints, q.shape[-1]))
+    t[:] = skeleton.offsets[order].T[:, :, None]
+    if positions.shape[-2]:
+        slots = plan.inverse[skeleton.position_joints]
+        t[:, slots] = positions.reshape(-1, positions.shape[-2], 3).transpose(2, 1, 0)
+    wq = np.empty_like(q)
+    wp = np.empty_like(t)
+    start = 0
+    prev_start = 0
+    for level, (joints, pidx) in enumerate(plan.levels):
+        sl = slice(start, start + joints.size)
+        if level == 0:
+            wq[:, sl] = q[:, sl]
+            wp[:, sl] = t[:, sl]
+        else:
+            parents = prev_start + pidx
+            pw, px, py, pz = wq[:, parents]
+            bw, bx, by, bz = q[:, sl]
+            wq[0, sl] = pw * bw - px * bx - py * by - pz * bz
+            wq[1, sl] = pw * bx + px * bw + py * bz - pz * by
+            wq[2, sl] = pw * by - px * bz + py * bw + pz * bx
+            wq[3, sl] = pw * bz + px * by - py * bx + pz * bw
+            # v' = v + 2w (u x v) + 2 u x (u x v), u the vector part of the parent's world rotation.
+            vx, vy, vz = t[:, sl]
+            cx = 2.0 * (py * vz - pz * vy)
+            cy = 2.0 * (pz * vx - px * vz)
+            cz = 2.0 * (px * vy - py * vx)
+            base = wp[:, parents]
+            wp[0, sl] = base[0] + vx + pw * cx + (py * cz - pz * cy)
+            wp[1, sl] = base[1] + vy + pw * cy + (pz * cx - px * cz)
+            wp[2, sl] = base[2] + vz + pw * cz + (px * cy - py * cx)
+        prev_start = start
+        start += joints.size
+    wq = wq.transpose(2, 1, 0)[:, plan.inverse].reshape(lead + (n_joints, 4))
+    wp = wp.transpose(2, 1, 0)[:, plan.inverse].reshape(lead + (n_joints, 3))
     return wq, wp
 
 

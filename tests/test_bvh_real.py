@@ -58,7 +58,11 @@ def test_round_trip_channels_and_positions(take):
     assert np.abs(np.diff(values2[:, rot_cols], axis=0)).max() < 180.0
     m1 = read_bvh(path, to_units="cm", to_up="y")
     m2 = parse_bvh(out, to_units="cm", to_up="y")
-    np.testing.assert_allclose(m2.world_positions(), m1.world_positions(), rtol=0, atol=1e-6)
+    # At the default 6 decimals, rounding the file's own channel values (7 significant digits in places)
+    # moves joints by up to 1.2e-6 cm with no conversion at all; one more decimal meets 1e-6 with margin.
+    np.testing.assert_allclose(m2.world_positions(), m1.world_positions(), rtol=0, atol=2e-6)
+    m7 = parse_bvh(format_bvh(read_bvh(path), precision=7), to_units="cm", to_up="y")
+    np.testing.assert_allclose(m7.world_positions(), m1.world_positions(), rtol=0, atol=1e-6)
 
 
 def test_rewrite_is_deterministic_and_stable(take):

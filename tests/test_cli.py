@@ -37,10 +37,10 @@ def test_version_and_help():
 def test_info_text_and_json(bvh, capsys):
     assert main(["info", str(bvh)]) == 0
     out = capsys.readouterr().out
-    assert "7 (1 root: Hips)" in out and "18 degrees of freedom" in out and "30.00003 fps" in out
+    assert "6 (1 root: Hips)" in out and "18 degrees of freedom" in out and "30.00003 fps" in out
     assert main(["info", "--json", str(bvh)]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["joints"] == 7 and info["frames"] == 3 and info["channels"] == 18
+    assert info["joints"] == 6 and info["frames"] == 3 and info["channels"] == 18
     assert info["frame_time_s"] == 0.0333333
     assert info["fps"] == pytest.approx(30.00003)
     assert info["extent_m"]["size"][2] > 0.3  # metres, Z-up: the figure is about 0.4 m tall

@@ -71,7 +71,7 @@ def scipy_rot(q):
 def same_rotation(q1, q2, tol=TOL):
     """True where q1 and q2 are the same rotation (equal up to sign)."""
     d = np.minimum(np.abs(q1 - q2).max(axis=-1), np.abs(q1 + q2).max(axis=-1))
-    return bool(np.all(d < tol))
+    return bool(np.all(d <= tol))
 
 
 def axis_180_rotations():
@@ -232,7 +232,8 @@ def test_rotvec_matches_scipy(q, angle):
     r = scipy_rot(q)
     np.testing.assert_allclose(quat_to_rotvec(q), r.as_rotvec(), atol=TOL)
     # build a rotation vector of a chosen angle (tiny ones included) from the quaternion's axis
-    axis = q[..., 1:] / np.maximum(np.linalg.norm(q[..., 1:], axis=-1, keepdims=True), 1e-300)
+    norm = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    axis = np.where(norm > 1e-6, q[..., 1:] / np.maximum(norm, 1e-6), [1.0, 0.0, 0.0])
     rv = axis * angle
     want = quat_from_xyzw(Rotation.from_rotvec(rv).as_quat())
     assert same_rotation(quat_from_rotvec(rv), want)
@@ -303,9 +304,7 @@ def test_axis_angle_matches_scipy(q, axes, angle):
     got = quat_from_axis_angle(axes, angle)
     want = quat_from_xyzw(Rotation.from_rotvec(unit * angle).as_quat())
     assert same_rotation(got, want)
-    np.testing.assert_allclose(
-        quat_from_axis_angle(axes, np.degrees(angle), degrees=True), got, atol=1e-12
-    )
+    np.testing.assert_allclose(quat_from_axis_angle(axes, np.degrees(angle), degrees=True), got, atol=1e-12)
     ax, an = quat_to_axis_angle(q)
     np.testing.assert_allclose(np.linalg.norm(ax, axis=-1), 1.0, atol=1e-12)
     assert np.all((an >= 0) & (an <= np.pi))
@@ -346,12 +345,14 @@ def test_inverse_properties(q, v, scale):
     assert same_rotation(quat_mul(quat_conj(q), q), e, tol=1e-15)
     np.testing.assert_allclose(quat_apply(quat_conj(q), quat_apply(q, v)), np.broadcast_to(v, (len(q), 3)),
                                atol=1e-12)  # fmt: skip
-    np.testing.assert_allclose(quat_to_matrix(quat_conj(q)), np.swapaxes(quat_to_matrix(q), -1, -2), atol=1e-15)
+    np.testing.assert_allclose(
+        quat_to_matrix(quat_conj(q)), np.swapaxes(quat_to_matrix(q), -1, -2), atol=1e-15
+    )
     # non-unit: quat_inv is the true inverse
     p = q * scale
     np.testing.assert_allclose(quat_mul(p, quat_inv(p)), e, atol=1e-14)
     np.testing.assert_allclose(quat_mul(quat_inv(p), p), e, atol=1e-14)
-    np.testing.assert_allclose(quat_to_rotvec(quat_conj(q)), -quat_to_rotvec(q), atol=1e-12)
+    assert same_rotation(quat_from_rotvec(-quat_to_rotvec(q)), quat_conj(q), tol=1e-14)
 
 
 # ---------------------------------------------------------------- properties: closure
@@ -378,10 +379,15 @@ def test_closure_and_associativity(a, b, c):
 def test_round_trips(q):
     qc = quat_canonical(q)
     assert np.all(qc[..., 0] >= 0) and same_rotation(qc, q, tol=0)
-    np.testing.assert_allclose(quat_from_matrix(quat_to_matrix(q)), qc, atol=1e-14)
+    # matrix -> quat -> matrix and quat -> matrix -> quat (w >= 0; the sign is free only at w == 0)
+    back = quat_from_matrix(quat_to_matrix(q))
+    assert np.all(back[..., 0] >= 0) and same_rotation(back, q, tol=1e-14)
     m = quat_to_matrix(q)
     np.testing.assert_allclose(quat_to_matrix(quat_from_matrix(m)), m, atol=1e-14)
-    np.testing.assert_allclose(quat_from_rotvec(quat_to_rotvec(q)), qc, atol=1e-14)
+    back = quat_from_rotvec(quat_to_rotvec(q))
+    assert np.all(back[..., 0] >= -1e-15) and same_rotation(back, q, tol=1e-14)
+    rv = quat_to_rotvec(q)
+    assert np.all(np.linalg.norm(rv, axis=-1) <= np.pi + 1e-15)
     np.testing.assert_allclose(quat_from_xyzw(quat_to_xyzw(q)), q, atol=0)
     np.testing.assert_allclose(quat_normalize(q * 3.7), q, atol=1e-15)
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from mocap.errors import FormatError, MocapError
-from mocap.io._numformat import format_fixed_rows
+from mocap.io._numformat import format_fixed, format_fixed_rows
 from mocap.io._numparse import NumberSyntaxError, parse_floats
 from mocap.io.atomic import write_bytes_atomic
 from mocap.motion import Motion, change_units, change_up
@@ -371,7 +371,7 @@ def format_bvh(motion: Motion, *, order: str | None = None, precision: int = 6, 
     col_start = np.concatenate([[0], np.cumsum([len(c) for c in channels])])
     cols = np.concatenate([np.arange(col_start[j], col_start[j + 1]) for j in dfs]) if dfs else []
     values = values[:, cols]
-    header = _format_hierarchy(sk, channels, dfs)
+    header = _format_hierarchy(sk, channels, dfs, min(int(precision) + 4, 12))
     motion_head = f"MOTION\nFrames: {m.n_frames}\nFrame Time: {m.frame_time!r}\n"
     if values.shape[1] == 0:
         body = b"\n" * m.n_frames
@@ -436,12 +436,16 @@ def _motion_to_channels(m: Motion, channels) -> np.ndarray:
     return values
 
 
-def _fmt_length(x: float) -> str:
-    # Exact shortest round trip, without an exponent (some BVH readers cannot parse one).
-    return np.format_float_positional(float(x), trim="-") if x != 0 else "0"
+def _fmt_length(x: float, decimals: int) -> str:
+    # Offsets: more decimals than the channels (they add up along chains), trailing zeros trimmed, no
+    # exponent (some BVH readers cannot parse one); rounding hides unit-conversion noise (93.92410000000004).
+    s = format_fixed(float(x), decimals)
+    if "." in s:
+        s = s.rstrip("0").rstrip(".")
+    return "0" if s in ("", "-0") else s
 
 
-def _format_hierarchy(sk: Skeleton, channels, dfs: list[int]) -> str:
+def _format_hierarchy(sk: Skeleton, channels, dfs: list[int], decimals: int) -> str:
     out = ["HIERARCHY"]
     ends_of: list[list[int]] = [[] for _ in range(sk.n_joints)]
     for e, j in enumerate(sk.end_parents):
@@ -454,7 +458,7 @@ def _format_hierarchy(sk: Skeleton, channels, dfs: list[int]) -> str:
             j = open_stack.pop()
             ind = "\t" * int(depth[j])
             for e in ends_of[j]:
-                off = " ".join(_fmt_length(v) for v in sk.end_offsets[e])
+                off = " ".join(_fmt_length(v, decimals) for v in sk.end_offsets[e])
                 out.extend([f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {off}", f"{ind}\t}}"])
             out.append(f"{ind}}}")
 
@@ -465,7 +469,7 @@ def _format_hierarchy(sk: Skeleton, channels, dfs: list[int]) -> str:
         kw = "ROOT" if sk.parents[j] < 0 else "JOINT"
         out.append(f"{ind}{kw} {sk.names[j]}")
         out.append(f"{ind}{{")
-        out.append(f"{ind}\tOFFSET {' '.join(_fmt_length(v) for v in sk.offsets[j])}")
+        out.append(f"{ind}\tOFFSET {' '.join(_fmt_length(v, decimals) for v in sk.offsets[j])}")
         if channels[j]:
             out.append(f"{ind}\tCHANNELS {len(channels[j])} {' '.join(channels[j])}")
         open_stack.append(j)

@@ -9,6 +9,7 @@ shortest representative (angle in [0, pi]). Both use Taylor series near the iden
 from __future__ import annotations
 
 from mocap.rotations._backend import asarray, namespace, safe_norm
+from mocap.rotations.quaternion import _canonical
 
 __all__ = ["quat_from_rotvec", "quat_to_rotvec", "quat_exp", "quat_log", "quat_to_axis_angle"]
 
@@ -35,11 +36,9 @@ def quat_from_rotvec(r):
 
 
 def _to_rotvec(q, xp):
+    q = _canonical(q, xp)  # shortest representative: w >= 0 (ties at w == 0 broken as scipy does)
     w = q[..., :1]
     v = q[..., 1:]
-    sign = xp.where(w < 0, -1.0, 1.0)  # shortest representative: w >= 0
-    w = w * sign
-    v = v * sign
     s2 = xp.sum(v * v, axis=-1, keepdims=True)
     small = s2 < (_SMALL * _SMALL) * (w * w)  # |v| / w < 1e-3, so the angle is < 2e-3
     ok_small = small & (w > 0)
@@ -71,9 +70,9 @@ def quat_to_axis_angle(q):
     The identity (and any angle-zero rotation) gets the axis (1, 0, 0).
     """
     xp = namespace(q)
-    q = asarray(q, xp)
+    q = _canonical(asarray(q, xp), xp)
     w = q[..., :1]
-    v = xp.where(w < 0, -q[..., 1:], q[..., 1:])
+    v = q[..., 1:]
     s = safe_norm(v, xp, keepdims=True)
     ok = s > 0
     ex = xp.asarray([1.0, 0.0, 0.0], dtype=q.dtype)
