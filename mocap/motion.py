@@ -103,22 +103,23 @@ def change_units(motion: Motion, units: str) -> Motion:
 
 
 # Y-up to Z-up is a +90 degree turn about x: y -> z and z -> -y (Blender's BVH import: -Z forward, Y up).
-_Y_TO_Z = np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])
+# As a signed permutation it is exact: no rounding from cos(45 degrees).
+_Y_TO_Z = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 def change_up(motion: Motion, up: str) -> Motion:
     """The same motion with the world's vertical axis ``up`` ('y' or 'z'): a rigid change of axes, so
-    world positions are rotated and every local rotation is conjugated (joint angles keep their meaning)."""
-    from mocap.rotations import quat_apply, quat_conj, quat_mul
-
+    world positions are rotated and every local rotation is conjugated (joint angles keep their meaning).
+    Conjugating a quaternion by a rotation C rotates its vector part: C q C* = (w, C v)."""
     sk = motion.skeleton
     if up not in ("y", "z"):
         raise ValueError(f"up axis must be 'y' or 'z', not {up!r}")
     if up == sk.up:
         return motion
-    c = _Y_TO_Z if up == "z" else quat_conj(_Y_TO_Z)
-    ci = quat_conj(c)
-    new_sk = Skeleton(sk.names, sk.parents, quat_apply(c, sk.offsets), sk.channels, sk.end_parents,
-                      quat_apply(c, sk.end_offsets), sk.units, up)
-    rot = quat_mul(quat_mul(c, motion.rotations), ci)
-    return motion.replace(skeleton=new_sk, rotations=rot, positions=quat_apply(c, motion.positions))
+    c = _Y_TO_Z if up == "z" else _Y_TO_Z.T
+    new_sk = Skeleton(sk.names, sk.parents, sk.offsets @ c.T, sk.channels, sk.end_parents,
+                      sk.end_offsets @ c.T, sk.units, up)
+    rot = np.empty_like(motion.rotations)
+    rot[..., 0] = motion.rotations[..., 0]
+    rot[..., 1:] = motion.rotations[..., 1:] @ c.T
+    return motion.replace(skeleton=new_sk, rotations=rot, positions=motion.positions @ c.T)
