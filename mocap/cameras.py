@@ -43,7 +43,8 @@ class CameraRig:
         if dist.shape[1] < 5:  # Pose2Sim-style 4 coefficients: k3 = 0
             dist = np.concatenate([dist, np.zeros((n, 5 - dist.shape[1]))], axis=1)
         if dist.shape[1] != 5:
-            raise ValueError(f"distortion must have 4 or 5 coefficients (k1 k2 p1 p2 [k3]), not {dist.shape[1]}")
+            raise ValueError(f"distortion must have 4 or 5 coefficients (k1 k2 p1 p2 [k3]), "
+                             f"not {dist.shape[1]}")
         rvec = np.array(self.rvec, dtype=np.float64).reshape(n, 3)
         tvec = np.array(self.tvec, dtype=np.float64).reshape(n, 3)
         if len(set(names)) != n:

@@ -139,7 +139,8 @@ def _variants():
         " ".join(nums[i:i + 7]) for i in range(0, len(nums), 7)) + "\n"
     yield "one-line-frames", head + "Frame Time: 0.0333333\n" + " ".join(nums)
     yield "sci-and-plus", head + "Frame Time: 0.0333333\n" + "\n".join(
-        " ".join(f"+{float(x):.6e}" if float(x) >= 0 else f"{float(x):.6E}" for x in body.split("\n")[k].split())
+        " ".join(f"+{float(x):.6e}" if float(x) >= 0 else f"{float(x):.6E}"
+                 for x in body.split("\n")[k].split())
         for k in range(3)) + "\n"
     yield "tabs-in-motion", head + "Frame Time:\t0.0333333\n" + body.replace(" ", "\t")
     yield "no-final-newline", c.rstrip("\n")
@@ -206,9 +207,11 @@ MALFORMED = [
     ("no-hierarchy", CANONICAL.replace("HIERARCHY", "HIERARCH"), 1, "expected HIERARCHY"),
     ("no-motion", CANONICAL.split("MOTION")[0], None, "no MOTION"),
     ("unknown-channel", CANONICAL.replace("Zrotation Xrotation Yrotation\n\t\tJOINT Head",
-                                          "Zrotation Wrotation Yrotation\n\t\tJOINT Head"), 9, "unknown channel"),
+                                          "Zrotation Wrotation Yrotation\n\t\tJOINT Head"), 9,
+     "unknown channel"),
     ("channel-count", CANONICAL.replace("CHANNELS 3 Zrotation", "CHANNELS 4 Zrotation"), 9, "declares 4"),
-    ("unbalanced-open", CANONICAL.replace("\t\t\t}\n\t\t}\n\t}\n\tJOINT LeftLeg", "\t\t\t}\n\t\t}\n\tJOINT LeftLeg"),
+    ("unbalanced-open",
+     CANONICAL.replace("\t\t\t}\n\t\t}\n\t}\n\tJOINT LeftLeg", "\t\t\t}\n\t\t}\n\tJOINT LeftLeg"),
      None, "unbalanced braces"),
     ("unbalanced-close", CANONICAL.replace("}\nMOTION", "}\n}\nMOTION"), 44, "unbalanced '}'"),
     ("offset-count", CANONICAL.replace("OFFSET 0.0 10.0 0.0", "OFFSET 0.0 10.0"), 8, "OFFSET needs 3"),
@@ -228,7 +231,8 @@ MALFORMED = [
     ("duplicate-joint", CANONICAL.replace("JOINT Prop", "JOINT Spine"), 34, "duplicate joint name"),
     ("joint-outside", "HIERARCHY\nJOINT a\n{\nOFFSET 0 0 0\n}\nMOTION\nFrames: 0\nFrame Time: 1\n", 2,
      "outside"),
-    ("no-brace", CANONICAL.replace("JOINT Spine\n\t{", "JOINT Spine\n\tOFFSET 0 0 0 \n\t{"), 7, "expected '{'"),
+    ("no-brace", CANONICAL.replace("JOINT Spine\n\t{", "JOINT Spine\n\tOFFSET 0 0 0 \n\t{"), 7,
+     "expected '{'"),
     ("missing-offset", CANONICAL.replace("\t\tOFFSET 0.0 10.0 0.0\n", ""), 6, "has no OFFSET"),
     ("lying-frames", CANONICAL.replace("Frames: 3", "Frames: 1000000000000"), None, "truncated MOTION"),
     ("not-utf8", CANONICAL.replace("Spine", "Sp\udcffine").encode("utf-8", "surrogateescape"), 6, "UTF-8"),

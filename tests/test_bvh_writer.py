@@ -136,9 +136,11 @@ def _motions(draw):
 def test_round_trip_property(m):
     out = format_bvh(m, units="m", up="z", precision=10)
     back = parse_bvh(out, units="m", up="z")
-    assert back.skeleton.names == m.skeleton.names
+    # Joints come back in depth-first order; compare by name.
+    order = [m.skeleton.index(n) for n in back.skeleton.names]
+    assert sorted(order) == list(range(m.skeleton.n_joints))
     assert back.frame_time == m.frame_time
-    np.testing.assert_allclose(back.world_positions(), m.world_positions(), atol=1e-8)
-    dots = np.abs(np.sum(back.rotations * m.rotations, -1))
+    np.testing.assert_allclose(back.world_positions(), m.world_positions()[:, order], atol=1e-8)
+    dots = np.abs(np.sum(back.rotations * m.rotations[:, order], -1))
     np.testing.assert_allclose(dots, 1.0, atol=1e-12)
     assert format_bvh(back, units="m", up="z", precision=10) == out

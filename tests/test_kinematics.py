@@ -60,7 +60,8 @@ def test_fk_matches_scipy_loop(case):
         assert np.all((ref_r[j].inv() * got).magnitude() < 1e-12)
     ends = end_site_positions(sk, wq, wp)
     for e, j in enumerate(sk.end_parents):
-        np.testing.assert_allclose(ends[:, e], ref_p[:, j] + ref_r[j].apply(np.array(sk.end_offsets[e])), atol=1e-12)
+        expected = ref_p[:, j] + ref_r[j].apply(np.array(sk.end_offsets[e]))
+        np.testing.assert_allclose(ends[:, e], expected, atol=1e-12)
 
 
 def test_fk_batch_shapes(case):

@@ -318,3 +318,13 @@ def test_quat_to_euler_continuous_batched_and_matches_composition():
         euler_continuous(e, "ZXX")
     with pytest.raises(ValueError):
         euler_continuous(e, "ZXY", axis=2)
+
+
+def test_euler_continuous_single_and_empty_frames():
+    from mocap.rotations import euler_continuous, quat_to_euler_continuous
+
+    one = np.array([[[0.1, 0.2, 0.3]]])
+    np.testing.assert_array_equal(euler_continuous(one, "ZXY"), one)
+    q = np.array([[[1.0, 0.0, 0.0, 0.0]]])
+    assert quat_to_euler_continuous(q, "ZXY", axis=0).shape == (1, 1, 3)
+    assert euler_continuous(np.zeros((0, 2, 3)), "XYZ").shape == (0, 2, 3)

@@ -237,7 +237,10 @@ def test_rotvec_matches_scipy(q, angle):
     rv = axis * angle
     want = quat_from_xyzw(Rotation.from_rotvec(rv).as_quat())
     assert same_rotation(quat_from_rotvec(rv), want)
-    np.testing.assert_allclose(quat_to_rotvec(quat_from_rotvec(rv)), rv, atol=TOL, rtol=1e-12)
+    back = quat_to_rotvec(quat_from_rotvec(rv))
+    if angle > np.pi - 1e-9:  # at pi, r and -r are the same rotation: either may come back
+        back = np.where(np.sum(back * rv, axis=-1, keepdims=True) < 0, -back, back)
+    np.testing.assert_allclose(back, rv, atol=TOL, rtol=1e-12)
 
 
 def test_rotvec_tiny_and_pi():

@@ -7,7 +7,8 @@ the mantissa is accumulated exactly as an int64 and scaled by one exact power of
 that is not exact (more than 15 significant digits, exponents beyond 10^22) go through ``float()``.
 
 Accepted grammar per token: ``[+-]? digits* (. digits*)? ([eE] [+-]? digits+)?`` with at least one mantissa
-digit. Anything else (``nan``, ``inf``, ``1,5``, ``--1``, control characters) raises :class:`NumberSyntaxError`
+digit. Anything else (``nan``, ``inf``, ``1,5``, ``--1``, control characters) raises
+:class:`NumberSyntaxError`
 with the byte offset of the offending token.
 """
 

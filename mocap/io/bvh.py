@@ -409,9 +409,8 @@ def _depth_first(sk: Skeleton) -> list[int]:
 
 
 def _motion_to_channels(m: Motion, channels) -> np.ndarray:
-    from mocap.rotations import quat_to_euler_continuous
+    from mocap.rotations import quat_to_euler, quat_to_euler_continuous
 
-    sk = m.skeleton
     values = np.zeros((m.n_frames, sum(len(c) for c in channels)))
     groups, pk, pa, pc = _channel_columns(channels)
     for order, items in groups.items():
@@ -421,9 +420,14 @@ def _motion_to_channels(m: Motion, channels) -> np.ndarray:
         if _is_euler_sequence(order):
             angles = quat_to_euler_continuous(q, order, axis=0, degrees=True)
         elif len(order) == 2:
-            # Project onto the two channels: decompose with the third axis last and drop it.
+            # Project onto the two channels: decompose with the third axis last, on the branch whose third
+            # angle is near 0 (not 180), drop it, then unwrap by whole turns.
             third = ({"X", "Y", "Z"} - set(order)).pop()
-            angles = quat_to_euler_continuous(q, order + third, axis=0, degrees=True)[..., :2]
+            a = quat_to_euler(q, order + third, degrees=True)
+            alt = np.abs(a[..., 2]) > 90.0
+            two = np.stack([np.where(alt, a[..., 0] + 180.0, a[..., 0]),
+                            np.where(alt, 180.0 - a[..., 1], a[..., 1])], axis=-1)
+            angles = np.unwrap(two, period=360.0, axis=0)
         else:
             angles = np.empty(q.shape[:-1] + (len(order),))
             for i, letter in enumerate(order):  # one channel: the twist about that axis

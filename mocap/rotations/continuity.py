@@ -116,7 +116,7 @@ def euler_continuous(angles, seq, axis=0, degrees=False):
     other = da2 * da2 + db2 * db2 + dc2 * dc2
     flip = (other < same).astype(np.int32)
     branch = xp.cumsum(flip, axis=0) % 2
-    branch = xp.concatenate([xp.zeros_like(branch[:1]), branch], axis=0) == 1
+    branch = xp.concatenate([xp.zeros((1,) + branch.shape[1:], dtype=branch.dtype), branch], axis=0) == 1
     b_alt = -b if proper else half - b
     y = xp.stack(
         [xp.where(branch, a + half, a), xp.where(branch, b_alt, b), xp.where(branch, c + half, c)], axis=-1
