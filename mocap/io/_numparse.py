@@ -14,6 +14,7 @@ with the byte offset of the offending token.
 
 from __future__ import annotations
 
+import re
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -72,7 +73,8 @@ def _fail(u: np.ndarray, start: int, end: int, reason: str):
     raise NumberSyntaxError(start, bytes(u[start:end]), reason)
 
 
-def _parse_chunk(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
+def _parse_chunk_general(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
+    """Digit-by-digit path: any token length (used where the word path does not apply)."""
     u = u_all[base:stop]
     n = u.size
     if n == 0:
@@ -177,4 +179,116 @@ def _parse_chunk(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
     if not exact.all():
         for t in np.flatnonzero(~exact):
             val[t] = float(bytes(u[starts[t] : ends[t]]))
+    return val
+
+
+# ---------------------------------------------------------------------------------------------- word path
+# Tokens of up to 16 bytes (nearly every number a BVH writer emits) are read as two little-endian 64-bit
+# words. The positions of '.', 'e'/'E' come from a SIMD-within-a-register byte search and the digits from
+# the eight-digits-at-once conversion used by fast_float, so the work is per token, not per byte.
+_U = np.uint64
+_ONES = _U(0x0101010101010101)
+_HIGHS = _U(0x8080808080808080)
+_ZEROS = _U(0x3030303030303030)
+_KEEP_LOW = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)  # keep the k low bytes
+_KEEP_HIGH = np.array([~((1 << (8 * (8 - k))) - 1) & (2**64 - 1) for k in range(9)], dtype=np.uint64)
+_POW10_U = 10 ** np.arange(9, dtype=np.uint64)
+_SLOW_TOKEN = re.compile(rb"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+
+
+def _first_byte(w: np.ndarray, byte: int) -> np.ndarray:
+    """Index (0..7) of the first byte equal to ``byte`` in each little-endian word; 8 where none."""
+    z = w ^ _U(byte * 0x0101010101010101)
+    m = (z - _ONES) & ~z & _HIGHS  # lowest set bit marks the first zero byte exactly
+    low = (m & (~m + _U(1))) >> _U(7)  # 256**k for the first match at byte k
+    idx = (low * _U(0x0001020304050607)) >> _U(56)  # the top byte of the product is k
+    return np.where(m == 0, 8, idx.astype(np.int64))
+
+
+def _eight_digits(w: np.ndarray) -> np.ndarray:
+    """Value of eight ASCII digits per word, the first byte most significant (fast_float's method)."""
+    w = w - _ZEROS
+    w = w * _U(10) + (w >> _U(8))
+    mask = _U(0x000000FF000000FF)
+    return ((w & mask) * _U(0x000F424000000064) + ((w >> _U(16)) & mask) * _U(0x0000271000000001)) >> _U(32)
+
+
+def _parse_chunk(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
+    u = u_all[base:stop]
+    n = u.size
+    if n == 0:
+        return np.zeros(0)
+    nonsep = u > 32
+    if (u < 9).any() or ((u - np.uint8(14)) < 18).any():
+        bad = np.flatnonzero((u < 9) | ((u - np.uint8(14)) < 18))
+        p = int(bad[0])
+        _fail(u_all, base + p, base + p + 1, "control character")
+    edges = np.flatnonzero(nonsep[1:] != nonsep[:-1]) + 1
+    if nonsep[0]:
+        edges = np.concatenate(([0], edges))
+    if nonsep[-1]:
+        edges = np.concatenate((edges, [n]))
+    starts, ends = edges[0::2], edges[1::2]
+    if starts.size == 0:
+        return np.zeros(0)
+    length = ends - starts
+    if length.max() > 16:
+        return _parse_chunk_general(u_all, base, stop)
+    # Non-digit bytes per token, from one cumulative count.
+    nd = nonsep & ((u - np.uint8(48)) >= 10)
+    cnd = np.cumsum(nd, dtype=np.int32)
+    n_nondigit = cnd[ends - 1] - cnd[starts] + nd[starts]
+
+    buf = np.zeros(n + 48, np.uint8)
+    buf[16:16 + n] = u
+    words = np.ndarray((n + 41,), dtype="<u8", buffer=buf, strides=(1,))  # words[i]: bytes i..i+7 of buf
+    s16 = starts + 16
+    w0, w1 = words[s16], words[s16 + 8]
+    lower0, lower1 = w0 | _U(0x2020202020202020), w1 | _U(0x2020202020202020)
+    dot = _first_byte(w0, 0x2E)
+    dot = np.where(dot == 8, 8 + _first_byte(w1, 0x2E), dot)
+    epos = _first_byte(lower0, 0x65)
+    epos = np.where(epos == 8, 8 + _first_byte(lower1, 0x65), epos)
+    has_e = epos < length
+    mant_end = np.where(has_e, epos, length)
+    has_dot = dot < mant_end
+    dot = np.where(has_dot, dot, mant_end)
+    first = buf[s16]
+    sgn = ((first == 45) | (first == 43)).astype(np.int64)
+    esign_byte = buf[s16 + np.minimum(epos + 1, 16)]
+    esgn = (has_e & ((esign_byte == 45) | (esign_byte == 43))).astype(np.int64)
+    n_int = dot - sgn
+    n_frac = np.where(has_dot, mant_end - dot - 1, 0)
+    exp_start = epos + 1 + esgn
+    n_exp = np.where(has_e, length - exp_start, 0)
+    valid = ((n_nondigit == sgn + has_dot + has_e + esgn) & (n_int >= 0) & (n_int + n_frac >= 1)
+             & (~has_e | (n_exp >= 1)))
+    if not valid.all():
+        t = int(np.argmax(~valid))
+        _fail(u_all, base + starts[t], base + ends[t], "not a number")
+    fast = (n_int <= 8) & (n_frac <= 8) & (n_exp <= 8)
+    ni, nf, ne = np.minimum(n_int, 8), np.minimum(n_frac, 8), np.minimum(n_exp, 8)
+    wi = words[s16 + dot - 8]
+    wi = (wi & _KEEP_HIGH[ni]) | (_ZEROS & ~_KEEP_HIGH[ni])
+    wf = words[s16 + dot + 1]
+    wf = (wf & _KEEP_LOW[nf]) | (_ZEROS & ~_KEEP_LOW[nf])
+    mant = _eight_digits(wi) * _U(10**8) + _eight_digits(wf)  # the mantissa digits times 10^(8 - n_frac)
+    expo = np.zeros(starts.size, np.int64)
+    if has_e.any():
+        we = words[s16 + np.minimum(exp_start, 15)]
+        we = (we & _KEEP_LOW[ne]) | (_ZEROS & ~_KEEP_LOW[ne])
+        ev = (_eight_digits(we) // _POW10_U[8 - ne]).astype(np.int64)
+        expo = np.where(has_e, np.where(esign_byte == 45, -ev, ev), 0)
+    k10 = expo - 8
+    fast &= (mant < _U(_EXACT_MANTISSA)) & (np.abs(k10) <= 22)
+    kk = np.clip(k10, -22, 22)
+    val = mant.astype(np.float64)
+    val = np.where(kk >= 0, val * _POW10_F[np.maximum(kk, 0)], val / _POW10_F[np.maximum(-kk, 0)])
+    val = np.where(first == 45, -val, val)
+    if not fast.all():
+        for t in np.flatnonzero(~fast):
+            tok = bytes(u[starts[t]:ends[t]])
+            if _SLOW_TOKEN.fullmatch(tok) is None:
+                _fail(u_all, base + starts[t], base + ends[t], "not a number")
+            val[t] = float(tok)
     return val
