@@ -124,9 +124,9 @@ def main() -> None:
     rot, pos = m.rotations, m.positions
     t_fk = median_time(lambda: forward_kinematics(m.skeleton, rot, pos), args.repeats)
 
-    import jax
+    from mocap._jax import configure_jax
 
-    jax.config.update("jax_enable_x64", True)
+    jax = configure_jax()  # float64 and the persistent compilation cache
     import jax.numpy as jnp
 
     fk_jit = jax.jit(lambda r, p: forward_kinematics(m.skeleton, r, p)[1])
@@ -177,7 +177,8 @@ def main() -> None:
                  + (f", timed on {min(args.peer_fk_frames, args.frames)} frames and scaled"
                     if bvhio is not None else "")))
     rows.append((f"forward kinematics, {args.frames} frames, JAX jit (run)", t_fk_jax, None,
-                 f"compile {t_compile * 1e3:.0f} ms, once per skeleton and frame count"))
+                 f"first call {t_compile * 1e3:.0f} ms (compile, or load from the persistent cache), "
+                 "once per skeleton and frame bucket"))
 
     def fmt(s):
         return "-" if s is None else (f"{s * 1e3:.1f} ms" if s < 10 else f"{s:.1f} s")

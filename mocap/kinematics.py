@@ -21,7 +21,7 @@ from mocap.rotations import quat_apply, quat_mul
 from mocap.rotations._backend import namespace
 from mocap.skeleton import Skeleton
 
-__all__ = ["forward_kinematics", "end_site_positions", "local_positions"]
+__all__ = ["forward_kinematics", "end_site_positions", "local_positions", "jax_forward_kinematics"]
 
 
 @dataclass(frozen=True)
@@ -157,3 +157,30 @@ def end_site_positions(skeleton: Skeleton, world_rotations, world_positions):
     xp = namespace(world_rotations, world_positions)
     offsets = xp.asarray(skeleton.end_offsets)
     return world_positions[..., par, :] + quat_apply(world_rotations[..., par, :], offsets)
+
+
+@lru_cache(maxsize=16)
+def _jitted_fk(skeleton: Skeleton):
+    from mocap._jax import configure_jax
+
+    jax = configure_jax()
+    return jax.jit(lambda r, p: forward_kinematics(skeleton, r, p))
+
+
+def jax_forward_kinematics(skeleton: Skeleton, rotations, positions):
+    """`forward_kinematics` compiled with JAX (float64), frames padded to a power-of-two bucket so that
+    motions of different lengths reuse a few compiled shapes (and the persistent cache across runs).
+    rotations (F, J, 4), positions (F, P, 3) -> numpy world rotations (F, J, 4), positions (F, J, 3)."""
+    from mocap._jax import bucket
+
+    rotations = np.asarray(rotations, dtype=np.float64)
+    positions = np.asarray(positions, dtype=np.float64)
+    n = rotations.shape[0]
+    b = bucket(n)
+    pad = [(0, b - n)] + [(0, 0)] * (rotations.ndim - 1)
+    r = np.pad(rotations, pad, mode="edge") if n else np.zeros((b,) + rotations.shape[1:])
+    p = np.pad(positions, [(0, b - n)] + [(0, 0)] * (positions.ndim - 1), mode="edge") if n else \
+        np.zeros((b,) + positions.shape[1:])
+    wq, wp = _jitted_fk(skeleton)(r, p)
+    return np.asarray(wq)[:n], np.asarray(wp)[:n]
+

@@ -110,3 +110,16 @@ def test_fk_in_jax_jit_and_grad(case):
     # vmap over a batch of poses gives the same as the batched call.
     wq_v, wp_v = jax.vmap(lambda r, p: forward_kinematics(sk, r, p))(jnp.asarray(rot), jnp.asarray(pos))
     np.testing.assert_allclose(np.asarray(wp_v), wp_np, atol=1e-12)
+
+
+def test_jax_forward_kinematics_pads_to_buckets(case):
+    from mocap.kinematics import _jitted_fk, jax_forward_kinematics
+
+    sk, rot, pos, *_ = case
+    for n in (40, 33, 1):
+        wq, wp = jax_forward_kinematics(sk, rot[:n], pos[:n])
+        wq_np, wp_np = forward_kinematics(sk, rot[:n], pos[:n])
+        assert wp.shape == (n, sk.n_joints, 3)
+        np.testing.assert_allclose(wp, wp_np, atol=1e-12)
+        np.testing.assert_allclose(wq, wq_np, atol=1e-12)
+    assert _jitted_fk(sk)._cache_size() == 1  # 40, 33 and 1 frames share the 64-frame bucket
