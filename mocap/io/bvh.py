@@ -33,8 +33,9 @@ __all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh"]
 _CHANNEL_CANON = {c.upper(): c for c in POSITION_CHANNELS + ROTATION_CHANNELS}
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 _MOTION_RE = re.compile(rb"(?i)(?:\A|\n|\r)[ \t]*MOTION[ \t]*(?=\r|\n|\Z)")
-_FRAMES_RE = re.compile(rb"(?i)\A[ \t]*frames[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
-_FRAME_TIME_RE = re.compile(rb"(?i)\A[ \t]*frame[ \t]+time[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
+_BLANK_RE = re.compile(rb"(?:[ \t]*(?:\r\n|\r|\n))+")
+_FRAMES_RE = re.compile(rb"(?i)[ \t]*frames[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
+_FRAME_TIME_RE = re.compile(rb"(?i)[ \t]*frame[ \t]+time[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
 _LINE_SPLIT = re.compile(r"\r\n|\r|\n")
 
 
@@ -222,18 +223,13 @@ def _number(tok: str, line: int, name: str, what: str) -> float:
 
 
 def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: str):
-    # Skip the rest of the MOTION line.
-    rest = data[pos:]
-    line = motion_line
+    # Work with offsets into ``data``: slicing a large file's bytes would copy it.
+    def skip_blank(pos, line):
+        m = _BLANK_RE.match(data, pos)
+        return (m.end(), line + _count_lines(m.group(0))) if m else (pos, line)
 
-    def skip_blank(rest, line):
-        blank = re.match(rb"(?:[ \t]*(?:\r\n|\r|\n))+", rest)
-        if blank is None:
-            return rest, line
-        return rest[blank.end():], line + _count_lines(blank.group(0))
-
-    rest, line = skip_blank(rest, line)
-    m = _FRAMES_RE.match(rest)
+    pos, line = skip_blank(pos, motion_line)
+    m = _FRAMES_RE.match(data, pos)
     if m is None:
         raise FormatError(name, "expected 'Frames: N' after MOTION", line=line)
     try:
@@ -242,8 +238,8 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
         n_frames = -1
     if n_frames < 0:
         raise FormatError(name, f"Frames: expected a whole number >= 0, found {m.group(1)[:40]!r}", line=line)
-    rest, line = skip_blank(rest[m.end():], line + 1)
-    m = _FRAME_TIME_RE.match(rest)
+    pos, line = skip_blank(m.end(), line + 1)
+    m = _FRAME_TIME_RE.match(data, pos)
     if m is None:
         raise FormatError(name, "expected 'Frame Time: SECONDS' after 'Frames:'", line=line)
     tok = m.group(1).decode("ascii", "replace")
@@ -254,7 +250,7 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise FormatError(name, f"Frame Time: expected a positive number of seconds, found {tok[:40]!r}",
                           line=line)
-    body = rest[m.end():]
+    body = memoryview(data)[m.end():]
     first_line = line + 1
     n_ch = sk.n_channels
     expected = n_frames * n_ch
@@ -263,22 +259,24 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
         values = parse_floats(body)
     except NumberSyntaxError as e:
         raise FormatError(name, f"expected a number, found {e.token[:40].decode('utf-8', 'replace')!r}",
-                          line=first_line + _count_lines(body[: e.offset])) from None
+                          line=first_line + _count_lines(bytes(body[: e.offset]))) from None
     if values.size != expected:
+        text = bytes(body)
         if values.size < expected:
             done = values.size // n_ch if n_ch else 0
             raise FormatError(
                 name, f"truncated MOTION: Frames: {n_frames} x {n_ch} channels needs {expected} numbers, "
                       f"found {values.size} (frame {done + 1} incomplete or missing)",
-                line=first_line + _count_lines(body.rstrip()))
+                line=first_line + _count_lines(text.rstrip()))
         raise FormatError(
             name, f"MOTION has more numbers than Frames: {n_frames} x {n_ch} channels = {expected} "
                   f"(found {values.size})",
-            line=first_line + _count_lines(body[: _token_offset(body, expected)]))
+            line=first_line + _count_lines(text[: _token_offset(text, expected)]))
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
+        text = bytes(body)
         raise FormatError(name, "number out of range (not finite)",
-                          line=first_line + _count_lines(body[: _token_offset(body, int(bad[0]))]))
+                          line=first_line + _count_lines(text[: _token_offset(text, int(bad[0]))]))
     return _channels_to_motion(values.reshape(n_frames, n_ch), sk) + (frame_time,)
 
 

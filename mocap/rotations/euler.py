@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from mocap.rotations._backend import asarray, namespace
-from mocap.rotations.quaternion import _from_matrix, _mul, _to_matrix
+from mocap.rotations.quaternion import _from_matrix, _to_matrix
 
 __all__ = ["quat_from_euler", "quat_to_euler", "euler_to_matrix", "matrix_to_euler"]
 
@@ -80,13 +80,48 @@ def _elementary(axis, angle, xp):
     return xp.stack(comps, axis=-1)
 
 
+# Hamilton products of the basis (1, i, j, k): (a, b) -> (index of a*b, sign).
+_HAMILTON = {
+    (0, 0): (0, 1), (0, 1): (1, 1), (0, 2): (2, 1), (0, 3): (3, 1),
+    (1, 0): (1, 1), (1, 1): (0, -1), (1, 2): (3, 1), (1, 3): (2, -1),
+    (2, 0): (2, 1), (2, 1): (3, -1), (2, 2): (0, -1), (2, 3): (1, 1),
+    (3, 0): (3, 1), (3, 1): (2, 1), (3, 2): (1, -1), (3, 3): (0, -1),
+}
+
+
+def _sparse_mul(a, b):
+    """Hamilton product of quaternions given as 4 component lists where None means zero: elementary
+    rotations have two non-zero components, so their products need a fraction of the full 16 terms."""
+    out = [None] * 4
+    for i, x in enumerate(a):
+        if x is None:
+            continue
+        for j, y in enumerate(b):
+            if y is None:
+                continue
+            k, sign = _HAMILTON[(i, j)]
+            t = x * y
+            if out[k] is None:
+                out[k] = t if sign > 0 else -t
+            else:
+                out[k] = out[k] + t if sign > 0 else out[k] - t
+    return out
+
+
 def _from_euler(angles, axes, intrinsic, xp):
-    q0 = _elementary(axes[0], angles[..., 0], xp)
-    q1 = _elementary(axes[1], angles[..., 1], xp)
-    q2 = _elementary(axes[2], angles[..., 2], xp)
+    half = 0.5 * angles
+    c, s = xp.cos(half), xp.sin(half)
+    elems = []
+    for n, axis in enumerate(axes):
+        comps = [c[..., n], None, None, None]
+        comps[axis + 1] = s[..., n]
+        elems.append(comps)
     if intrinsic:
-        return _mul(_mul(q0, q1, xp), q2, xp)
-    return _mul(_mul(q2, q1, xp), q0, xp)
+        q = _sparse_mul(_sparse_mul(elems[0], elems[1]), elems[2])
+    else:
+        q = _sparse_mul(_sparse_mul(elems[2], elems[1]), elems[0])
+    zero = xp.zeros_like(c[..., 0])
+    return xp.stack([zero if x is None else x for x in q], axis=-1)
 
 
 def quat_from_euler(angles, seq, degrees=False):
