@@ -23,13 +23,15 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cli import bvh_commands
+    from cli import bvh_commands, edit_commands, synth_commands
 
     parser = _Parser(prog="mocap", description="Optical motion-capture processing pipeline.")
     parser.add_argument("--version", action="version", version=f"mocap {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     bvh_commands.register(sub)
+    edit_commands.register(sub)
+    synth_commands.register(sub)
     return parser
 
 

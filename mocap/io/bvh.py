@@ -71,6 +71,8 @@ def parse_bvh(data: bytes | str, *, name: str = "<bvh>", units: str = "cm", up: 
     if m is None:
         if not data.strip():
             raise FormatError(name, "empty file, expected a BVH file starting with HIERARCHY")
+        # Report an earlier problem of the hierarchy first (e.g. not a BVH file at all).
+        _parse_hierarchy(data.decode("utf-8", "replace"), name, units, up)
         raise FormatError(name, "no MOTION section, expected a line 'MOTION' after the hierarchy",
                           line=_count_lines(data) + 1)
     head = data[: m.start() + (1 if m.group(0)[:1] in (b"\n", b"\r") else 0)]

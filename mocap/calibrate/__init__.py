@@ -1,0 +1,3 @@
+"""Camera calibration (``mocap calibrate``): intrinsics from board images, extrinsics from a wand wave or
+board views seen by several cameras, and the world frame from a board lying on the floor. Board
+specifications (``checkerboard:...`` / ``charuco:...`` strings) are in ``mocap.calibrate.boards``."""

@@ -1,0 +1,275 @@
+"""Fast numpy kernels for the editing hot paths (filters, resampling) on long takes.
+
+The same quaternion maths as ``mocap.rotations`` (which the tests compare them with), laid out for speed:
+arrays are component-major, ``(4, n)`` quaternions (w, x, y, z) and ``(3, n)`` rotation vectors with each
+component contiguous, processed in cache-sized pieces with preallocated buffers, so a 100,000-frame,
+60-joint take is a few hundred milliseconds of work instead of seconds. Frames run along the last axis.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+__all__ = [
+    "joint_chunks",
+    "parallel_map",
+    "to_component_major",
+    "continuous",
+    "normalize",
+    "log_residual",
+    "apply_residual",
+    "slerp",
+    "odd_pad",
+    "bspline_coefficients",
+    "bspline_sample",
+]
+
+_PIECE = 32768  # samples per piece of the elementwise kernels (a few hundred kB per array: in cache)
+_CHUNK = 1 << 19  # samples (frames x joints) per joint chunk
+_WORKERS = min(2, os.cpu_count() or 1)
+
+
+def joint_chunks(n_joints: int, n_frames: int):
+    """Slices of joints, each about ``_CHUNK`` samples long in total."""
+    step = max(1, _CHUNK // max(n_frames, 1))
+    return [slice(j, min(j + step, n_joints)) for j in range(0, n_joints, step)]
+
+
+def parallel_map(fn, items) -> list:
+    """``[fn(item) for item in items]``, on up to two threads (numpy and scipy's filters release the GIL;
+    each item is independent, so results do not depend on the scheduling)."""
+    items = list(items)
+    workers = min(len(items), _WORKERS)
+    if workers <= 1:
+        return [fn(item) for item in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(fn, items))
+
+
+def to_component_major(rot: np.ndarray, joints: slice) -> np.ndarray:
+    """(4, J', F) contiguous copy of ``rot[:, joints]`` for rotations (F, J, 4)."""
+    return np.ascontiguousarray(rot[:, joints].transpose(2, 1, 0))
+
+
+def continuous(x: np.ndarray) -> np.ndarray:
+    """Flip signs in place along the last axis of (4, ..., F) quaternions so consecutive dots are >= 0."""
+    if x.shape[-1] < 2:
+        return x
+    dots = np.einsum("c...f,c...f->...f", x[..., 1:], x[..., :-1])
+    flips = np.cumsum(dots < 0, axis=-1, dtype=np.int32) & 1
+    sign = 1.0 - 2.0 * flips
+    x[..., 1:] *= sign
+    return x
+
+
+def normalize(x: np.ndarray) -> np.ndarray:
+    """(4, ...) quaternions scaled to unit norm in place (a zero quaternion becomes the identity)."""
+    n = np.sqrt(np.einsum("c...,c...->...", x, x))
+    zero = n == 0
+    if zero.any():
+        x[0][zero] = 1.0
+        n[zero] = 1.0
+    x /= n
+    return x
+
+
+def _pieces(n: int):
+    return [slice(s, min(s + _PIECE, n)) for s in range(0, n, _PIECE)]
+
+
+def log_residual(m: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(3, n) rotation vectors ``log(m^-1 q)`` (angle in [0, pi]) of (4, n) unit quaternions m, q."""
+    n = q.shape[1]
+    out = np.empty((3, n))
+    for s in _pieces(n):
+        _log_residual(m[:, s], q[:, s], out[:, s])
+    return out
+
+
+def _log_residual(m, q, out):
+    mw, mx, my, mz = m
+    qw, qx, qy, qz = q
+    t = np.empty(q.shape[1])
+    w = mw * qw
+    np.multiply(mx, qx, out=t)
+    w += t
+    np.multiply(my, qy, out=t)
+    w += t
+    np.multiply(mz, qz, out=t)
+    w += t
+    x, y, z = out
+    # vector part of conj(m) q: mw qv - qw mv - mv x qv
+    np.multiply(mw, qx, out=x)
+    np.multiply(qw, mx, out=t)
+    x -= t
+    np.multiply(my, qz, out=t)
+    x -= t
+    np.multiply(mz, qy, out=t)
+    x += t
+    np.multiply(mw, qy, out=y)
+    np.multiply(qw, my, out=t)
+    y -= t
+    np.multiply(mz, qx, out=t)
+    y -= t
+    np.multiply(mx, qz, out=t)
+    y += t
+    np.multiply(mw, qz, out=z)
+    np.multiply(qw, mz, out=t)
+    z -= t
+    np.multiply(mx, qy, out=t)
+    z -= t
+    np.multiply(my, qx, out=t)
+    z += t
+    sign = np.where(w < 0, -1.0, 1.0)  # shortest representative: w >= 0
+    w *= sign
+    s2 = x * x
+    np.multiply(y, y, out=t)
+    s2 += t
+    np.multiply(z, z, out=t)
+    s2 += t
+    s = np.sqrt(s2)
+    small = s < 1e-3 * w  # angle < 2e-3 rad: 2 atan(s / w) / s by its series
+    f = np.arctan2(s, w)
+    np.divide(f, np.where(small, 1.0, s), out=f)
+    if small.any():
+        ws = np.where(small, w, 1.0)
+        x2 = s2 / (ws * ws)
+        f = np.where(small, (1.0 - x2 / 3.0 + x2 * x2 / 5.0) / ws, f)
+    f *= 2.0
+    f *= sign
+    out *= f
+
+
+def apply_residual(m: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(4, n) quaternions ``m exp(r)`` of (4, n) unit quaternions and (3, n) rotation vectors."""
+    n = r.shape[1]
+    out = np.empty((4, n))
+    for s in _pieces(n):
+        _apply_residual(m[:, s], r[:, s], out[:, s])
+    return out
+
+
+def _apply_residual(m, r, out):
+    rx, ry, rz = r
+    t = np.empty(r.shape[1])
+    t2 = rx * rx
+    np.multiply(ry, ry, out=t)
+    t2 += t
+    np.multiply(rz, rz, out=t)
+    t2 += t
+    half = np.sqrt(t2)
+    half *= 0.5
+    sin_h = np.sin(half)
+    c = np.cos(half) if half.max(initial=0.0) > 1.5 else np.sqrt(np.maximum(1.0 - sin_h * sin_h, 0.0))
+    small = half < 5e-4
+    k = np.divide(sin_h, np.where(small, 1.0, 2.0 * half), out=sin_h)  # sin(|r|/2) / |r|
+    if small.any():
+        k = np.where(small, 0.5 - t2 / 48.0 + t2 * t2 / 3840.0, k)
+        c = np.where(small, 1.0 - t2 / 8.0 + t2 * t2 / 384.0, c)
+    ex = rx * k
+    ey = ry * k
+    ez = rz * k
+    mw, mx, my, mz = m
+    ow, ox, oy, oz = out
+    np.multiply(mw, c, out=ow)
+    np.multiply(mx, ex, out=t)
+    ow -= t
+    np.multiply(my, ey, out=t)
+    ow -= t
+    np.multiply(mz, ez, out=t)
+    ow -= t
+    np.multiply(mw, ex, out=ox)
+    np.multiply(mx, c, out=t)
+    ox += t
+    np.multiply(my, ez, out=t)
+    ox += t
+    np.multiply(mz, ey, out=t)
+    ox -= t
+    np.multiply(mw, ey, out=oy)
+    np.multiply(mx, ez, out=t)
+    oy -= t
+    np.multiply(my, c, out=t)
+    oy += t
+    np.multiply(mz, ex, out=t)
+    oy += t
+    np.multiply(mw, ez, out=oz)
+    np.multiply(mx, ey, out=t)
+    oz += t
+    np.multiply(my, ex, out=t)
+    oz -= t
+    np.multiply(mz, c, out=t)
+    oz += t
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(4, ..., K) slerp from q0 to q1 (unit, dots >= 0) at fractions u (K,), along the shortest arc of the
+    pair as given (callers make the sequence hemisphere-continuous first); renormalised."""
+    d = q1 - q0
+    s = q1 + q0
+    omega = 2.0 * np.arctan2(np.sqrt(np.einsum("c...,c...->...", d, d)),
+                             np.sqrt(np.einsum("c...,c...->...", s, s)))
+    small = omega < 1e-6
+    sin_o = np.sin(np.where(small, 1.0, omega))
+    a = np.sin((1.0 - u) * omega) / sin_o
+    b = np.sin(u * omega) / sin_o
+    a = np.where(small, 1.0 - u, a)
+    b = np.where(small, u, b)
+    return normalize(a * q0 + b * q1)
+
+
+def odd_pad(x: np.ndarray, pad: int) -> np.ndarray:
+    """``x`` extended by ``pad`` samples at both ends of the last axis by point reflection about the end
+    samples (``2 x[0] - x[k]``): linear trends continue, so filters and splines do not bend at the ends."""
+    n = x.shape[-1]
+    pad = min(pad, n - 1)
+    if pad <= 0:
+        return x.copy()
+    left = 2.0 * x[..., :1] - x[..., pad:0:-1]
+    right = 2.0 * x[..., -1:] - x[..., -2:-pad - 2:-1]
+    return np.concatenate([left, x, right], axis=-1)
+
+
+_SPLINE_PAD = 24  # the prefilter's pole is sqrt(3) - 2: after 24 samples an edge effect is below 1e-13
+
+
+def bspline_coefficients(x: np.ndarray):
+    """(coefficients, pad) of the interpolating cubic B-spline of ``x`` along its last axis, after an odd
+    extension of ``pad`` samples at each end (so the spline continues linear trends past the ends)."""
+    from scipy.ndimage import spline_filter1d
+
+    pad = min(_SPLINE_PAD, x.shape[-1] - 1)
+    xp = odd_pad(x, pad)
+    if xp.shape[-1] < 4:
+        return xp, pad
+    return spline_filter1d(xp, order=3, axis=-1, mode="mirror"), pad
+
+
+def bspline_sample(coef: np.ndarray, pad: int, src: np.ndarray) -> np.ndarray:
+    """Values (..., K) of the spline with coefficients ``coef`` (..., N) at source positions ``src`` (K,)
+    in frames of the unpadded signal (0 .. n - 1)."""
+    n = coef.shape[-1]
+    if n < 4:  # 1 to 3 samples: linear interpolation of the samples themselves
+        if n == 1:
+            return np.repeat(coef, src.size, axis=-1)
+        s = np.clip(src + pad, 0, n - 1)
+        i = np.minimum(np.floor(s).astype(np.intp), n - 2)
+        u = s - i
+        return coef[..., i] * (1.0 - u) + coef[..., i + 1] * u
+    s = src + pad
+    i = np.clip(np.floor(s).astype(np.intp), 1, n - 3)
+    u = s - i
+    u2 = u * u
+    u3 = u2 * u
+    w0 = (1.0 - u) ** 3 / 6.0
+    w1 = (3.0 * u3 - 6.0 * u2 + 4.0) / 6.0
+    w2 = (-3.0 * u3 + 3.0 * u2 + 3.0 * u + 1.0) / 6.0
+    w3 = u3 / 6.0
+    out = np.take(coef, i - 1, axis=-1) * w0
+    out += np.take(coef, i, axis=-1) * w1
+    out += np.take(coef, i + 1, axis=-1) * w2
+    out += np.take(coef, i + 2, axis=-1) * w3
+    return out

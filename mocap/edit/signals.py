@@ -1,0 +1,175 @@
+"""One-dimensional filters applied to every row of a (C, F) array along its last (frames) axis.
+
+All are zero-phase (no lag) and treat the ends by point reflection about the end samples (``2 x[0] -
+x[k]``), so a linear trend (a walking root) passes unchanged and a constant stays constant.
+
+- ``butterworth``: ``scipy.signal.butter`` low-pass run forward and backward (``sosfiltfilt``): the gain is
+  the square of the Butterworth gain (-6 dB at the cutoff, twice the order's roll-off in dB).
+- ``savgol``: Savitzky-Golay smoothing (a least-squares polynomial of ``polyorder`` over ``window`` frames;
+  at the ends the polynomial fitted to the first / last window).
+- ``gaussian``: convolution with a Gaussian of standard deviation ``sigma`` frames (truncated at 4 sigma).
+- ``despike``: a Hampel filter: samples further than ``threshold`` robust standard deviations (1.4826 x the
+  median absolute deviation within the window) from the running median over ``window`` frames are replaced
+  by that median (on a locally monotone stretch the median is the sample itself: nothing changes);
+  ``threshold = 0`` is the plain running median.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mocap.edit._kernels import odd_pad
+from mocap.errors import UsageError
+
+__all__ = ["check_cutoff", "check_order", "check_window", "check_positive", "savgol_min_window",
+           "butterworth", "savgol",
+           "gaussian", "despike", "running_median"]
+
+
+def check_positive(value, option: str, what: str = "a positive number") -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if isinstance(value, bool) or not (math.isfinite(v) and v > 0):
+        raise UsageError(f"{option} must be {what}, got {value!r}")
+    return v
+
+
+def check_cutoff(cutoff, fps: float, option: str = "--cutoff") -> float:
+    nyquist = fps / 2.0
+    try:
+        c = float(cutoff)
+    except (TypeError, ValueError):
+        c = float("nan")
+    if isinstance(cutoff, bool) or not (math.isfinite(c) and 0 < c < nyquist):
+        raise UsageError(f"{option} must be a frequency in Hz between 0 and {nyquist:.6g} (the Nyquist "
+                         f"frequency, half of {fps:.6g} fps), exclusive, got {cutoff!r}")
+    return c
+
+
+def check_order(order, option: str = "--order") -> int:
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= 8:
+        raise UsageError(f"{option} must be a whole number from 1 to 8, got {order!r}")
+    return int(order)
+
+
+def check_window(window, option: str = "--window", minimum: int = 3, n_frames: int | None = None) -> int:
+    top = f"{n_frames if n_frames % 2 else n_frames - 1}" if n_frames else "the motion's frames"
+    if (isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < minimum
+            or window % 2 == 0 or (n_frames is not None and window > n_frames)):
+        raise UsageError(f"{option} must be an odd number of frames from {minimum} to {top}, got {window!r}")
+    return int(window)
+
+
+def savgol_min_window(polyorder: int) -> int:
+    """The shortest odd Savitzky-Golay window longer than ``polyorder`` (and at least 3)."""
+    return max(3, polyorder + 1 if polyorder % 2 == 0 else polyorder + 2)
+
+
+def butterworth(x: np.ndarray, fps: float, cutoff: float, order: int = 4) -> np.ndarray:
+    """Zero-phase Butterworth low-pass of the rows of ``x`` (..., F) sampled at ``fps``."""
+    from scipy.signal import butter, sosfiltfilt
+
+    n = x.shape[-1]
+    if n < 2:
+        return x.copy()
+    sos = butter(order, cutoff, fs=fps, output="sos")
+    # Reflect over about 30 time constants of the filter's slowest pole (3 order fps / cutoff samples; at
+    # least scipy's default) so that the start-up transient of a trend dies out before the signal begins.
+    pad = min(n - 1, max(3 * (2 * len(sos) + 1), int(math.ceil(3.0 * order * fps / cutoff))))
+    return sosfiltfilt(sos, x, axis=-1, padtype="odd", padlen=pad)
+
+
+def savgol(x: np.ndarray, window: int, polyorder: int = 3) -> np.ndarray:
+    """Savitzky-Golay smoothing of the rows of ``x`` (..., F); ``window`` odd, <= F, > ``polyorder``."""
+    from scipy.signal import savgol_filter
+
+    return savgol_filter(x, window, polyorder, axis=-1, mode="interp")
+
+
+def gaussian(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing of the rows of ``x`` (..., F), standard deviation ``sigma`` frames."""
+    from scipy.ndimage import gaussian_filter1d
+
+    n = x.shape[-1]
+    pad = min(n - 1, int(4.0 * sigma + 0.5))
+    y = gaussian_filter1d(odd_pad(x, pad), sigma, axis=-1, mode="nearest", truncate=4.0)
+    return y[..., pad:pad + n] if pad > 0 else y
+
+
+def _window_median(flat: np.ndarray, w: int, centre: np.ndarray | None = None) -> np.ndarray:
+    """For each start i, the median of ``flat[i:i + w]`` (or of ``|flat[i + k] - centre[i]|``): a sorting
+    network over cache-sized pieces (w odd, small)."""
+    m = flat.size - w + 1
+    out = np.empty(m)
+    piece = 16384
+    for s in range(0, m, piece):
+        e = min(m, s + piece)
+        if centre is None:
+            vals = [flat[s + k:e + k].copy() for k in range(w)]
+        else:
+            vals = [np.abs(flat[s + k:e + k] - centre[s:e]) for k in range(w)]
+        lo = np.empty(e - s)
+        for r in range(w):
+            for i in range(r % 2, w - 1, 2):
+                a, b = vals[i], vals[i + 1]
+                np.minimum(a, b, out=lo)
+                np.maximum(a, b, out=b)
+                vals[i], lo = lo, a
+        out[s:e] = vals[w // 2]
+    return out
+
+
+def _windows(x: np.ndarray, window: int):
+    """(h, w, flat, rows, stride): the rows of ``x`` (..., F), each extended by ``h = window // 2`` (at most
+    F - 1) frames of point reflection, laid end to end; window i of a row starts at ``row * stride + i``."""
+    n = x.shape[-1]
+    h = min(window // 2, n - 1)
+    xp = odd_pad(x, h)
+    return h, 2 * h + 1, np.ascontiguousarray(xp).reshape(-1), xp.shape[:-1], n + 2 * h
+
+
+def _unflat(values: np.ndarray, rows, stride: int, n: int) -> np.ndarray:
+    full = np.zeros(int(np.prod(rows, dtype=np.int64)) * stride)
+    full[:values.size] = values
+    return full.reshape(tuple(rows) + (stride,))[..., :n]
+
+
+def running_median(x: np.ndarray, window: int) -> np.ndarray:
+    """Median over ``window`` (odd) frames centred on each frame of the rows of ``x`` (..., F)."""
+    n = x.shape[-1]
+    h, w, flat, rows, stride = _windows(x, window)
+    if h <= 0:
+        return x.copy()
+    if w > 15:
+        from scipy.ndimage import median_filter
+
+        xp = flat.reshape(tuple(rows) + (stride,))
+        return median_filter(xp, size=w, axes=(xp.ndim - 1,), mode="nearest")[..., h:h + n]
+    return _unflat(_window_median(flat, w), rows, stride, n)
+
+
+def despike(x: np.ndarray, window: int = 5, threshold: float = 3.0) -> np.ndarray:
+    """Rows of ``x`` (..., F) with spikes replaced by the running median (a Hampel filter): a sample is a
+    spike when it is further from the median of its window than ``threshold`` times 1.4826 x the median
+    absolute deviation of the window's samples from that median. ``threshold = 0``: the running median."""
+    n = x.shape[-1]
+    h, w, flat, rows, stride = _windows(x, window)
+    if h <= 0:
+        return x.copy()
+    if w > 15:
+        med = running_median(x, window)
+        med_flat = np.zeros(flat.size)
+        med_flat.reshape(tuple(rows) + (stride,))[..., :n] = med
+        med_flat = med_flat[:flat.size - w + 1]
+    else:
+        med_flat = _window_median(flat, w)
+        med = _unflat(med_flat, rows, stride, n)
+    if threshold == 0:
+        return med
+    mad = _unflat(_window_median(flat, w, med_flat), rows, stride, n)
+    dev = np.abs(x - med)
+    return np.where((dev > threshold * 1.4826 * mad) & (dev > 0), med, x)

@@ -1,0 +1,293 @@
+"""2D detection files: CSV (``frame,camera,x,y[,label][,confidence]``) and the same columns as ``.npz``.
+
+``frame`` is the 0-based frame index, ``camera`` the camera's name in the calibration, ``x,y`` raw
+(distorted) pixels, OpenCV's convention (origin at the centre of the top-left pixel), ``label`` a marker
+name (empty: unlabelled), ``confidence`` a number. Parsing is vectorised (numpy's C ``loadtxt``; names are
+mapped to indices by hashing their bytes), so a million rows read in about a second; a bad file is then
+re-scanned line by line only to name the offending line.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from mocap.detections import Detections
+from mocap.errors import FormatError
+from mocap.io.atomic import write_bytes_atomic
+
+__all__ = ["read_detections", "write_detections", "format_detections_csv"]
+
+_REQUIRED = ("frame", "camera", "x", "y")
+_OPTIONAL = ("label", "confidence")
+_EXPECTED = "expected frame,camera,x,y[,label][,confidence]"
+_DTYPES = {"frame": "i8", "x": "f8", "y": "f8", "confidence": "f8"}
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+_HASH_MUL = np.uint64(1000003)
+
+
+# ---------------------------------------------------------------------------------------------- reading
+
+
+def _unique_strings(col: np.ndarray):
+    """(unique values sorted, inverse index) of a fixed-width bytes array, fast: hash its 8-byte words,
+    unique the hashes, verify; falls back to ``np.unique`` on a hash collision."""
+    n = col.shape[0]
+    width = col.dtype.itemsize
+    if n == 0:
+        return col[:0], np.zeros(0, np.int64)
+    words = -(-width // 8)
+    buf = np.zeros((n, words * 8), np.uint8)
+    buf[:, :width] = np.ascontiguousarray(col).view(np.uint8).reshape(n, width)
+    w = buf.view(np.uint64)
+    h = np.zeros(n, np.uint64)
+    for k in range(words):  # a loop over 8-byte words of the name, not over rows
+        h = (h * _HASH_MUL) ^ w[:, k]
+    _, first, inv = np.unique(h, return_index=True, return_inverse=True)
+    reps = col[first]
+    if not np.array_equal(reps[inv], col):
+        return np.unique(col, return_inverse=True)
+    order = np.argsort(reps, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return reps[order], rank[inv.reshape(-1)]
+
+
+def _data_line_numbers(text: bytes) -> np.ndarray:
+    """1-based line numbers of the non-blank lines after the header (error path only)."""
+    lines = text.split(b"\n")
+    return np.array([i + 1 for i, ln in enumerate(lines) if i > 0 and ln.strip(b"\r")], np.int64)
+
+
+def _diagnose(path: str, text: bytes, columns: list[str], fallback: str):
+    """Find and raise the first bad line of a CSV that loadtxt refused (error path: a Python loop)."""
+    lines = text.decode("utf-8", "replace").split("\n")
+    for i, raw in enumerate(lines[1:], 2):
+        line = raw.rstrip("\r")
+        if not line:
+            continue
+        fields = next(csv.reader([line]))
+        if len(fields) != len(columns):
+            raise FormatError(path, f"expected {len(columns)} fields ({','.join(columns)}), "
+                              f"found {len(fields)}", i)
+        for name, value in zip(columns, fields, strict=True):
+            v = value.strip()
+            if name == "frame":
+                try:
+                    int(v)
+                except ValueError:
+                    raise FormatError(path, f"frame: expected a whole number, found {value!r}", i) from None
+            elif name in _DTYPES:
+                try:
+                    float(v)
+                except ValueError:
+                    raise FormatError(path, f"{name}: expected a number, found {value!r}", i) from None
+    raise FormatError(path, f"cannot parse: {fallback}")
+
+
+def _check(path, text, ok: np.ndarray, message: str):
+    """Raise naming the line of the first row where ``ok`` is False (``text`` None: no line numbers)."""
+    bad = np.flatnonzero(~ok)
+    if bad.size:
+        raise FormatError(path, message, None if text is None else int(_data_line_numbers(text)[bad[0]]))
+
+
+def _names_to_index(path, text, col, given, what: str, allow_empty: bool):
+    """Map a bytes column to indices into ``given`` names (or into its sorted unique names); -1 for empty
+    where allowed."""
+    col = np.strings.strip(col)
+    uniq, inv = _unique_strings(col)
+    try:
+        names = [u.decode("utf-8") for u in uniq.tolist()]
+    except UnicodeDecodeError:
+        raise FormatError(path, f"{what} names are not UTF-8") from None
+    empty = [i for i, n in enumerate(names) if n == ""]
+    if empty and not allow_empty:
+        _check(path, text, inv != empty[0], f"{what}: empty name")
+    if given is None:
+        out_names = tuple(n for n in names if n != "")
+        lookup = {n: i for i, n in enumerate(out_names)}
+    else:
+        out_names = tuple(str(n) for n in given)
+        lookup = {n: i for i, n in enumerate(out_names)}
+        for i, n in enumerate(names):
+            if n != "" and n not in lookup:
+                expected = ", ".join(out_names[:8]) + (" ..." if len(out_names) > 8 else "")
+                _check(path, text, inv != i, f"{what}: unknown name {n!r} (expected one of {expected})")
+    table = np.array([lookup.get(n, -1) for n in names], np.int64)  # per unique name, not per row
+    return table[inv], out_names
+
+
+def _read_csv(path: str, data: bytes, camera_names, label_names) -> Detections:
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    end = data.find(b"\n")
+    header = (data if end < 0 else data[:end]).decode("utf-8", "replace").strip()
+    columns = [c.strip().lower() for c in header.split(",")]
+    for c in _REQUIRED:
+        if c not in columns:
+            raise FormatError(path, f"header {header!r}: missing column {c!r} ({_EXPECTED})", 1)
+    for c in columns:
+        if c not in _REQUIRED + _OPTIONAL or columns.count(c) > 1:
+            what = "repeated" if columns.count(c) > 1 else "unknown"
+            raise FormatError(path, f"header: {what} column {c!r} ({_EXPECTED})", 1)
+    u = np.frombuffer(data, np.uint8)
+    nl = np.flatnonzero(u == 10)
+    width = int(np.diff(np.concatenate([[-1], nl, [u.size]])).max()) + 1
+    dtype = [(c, _DTYPES.get(c, f"S{width}")) for c in columns]
+    try:
+        arr = np.loadtxt(io.BytesIO(data), delimiter=",", skiprows=1, dtype=dtype, quotechar='"',
+                         comments=None, encoding="utf-8", ndmin=1)
+    except ValueError as e:
+        _diagnose(path, data, columns, str(e))
+    _check(path, data, arr["frame"] >= 0, "frame: expected a whole number >= 0")
+    for c in ("x", "y", "confidence"):
+        if c in columns:
+            _check(path, data, np.isfinite(arr[c]), f"{c}: expected a finite number")
+    camera, cam_names = _names_to_index(path, data, arr["camera"], camera_names, "camera", False)
+    if "label" in columns:
+        label, lab_names = _names_to_index(path, data, arr["label"], label_names, "label", True)
+    else:
+        label, lab_names = None, () if label_names is None else tuple(label_names)
+    xy = np.column_stack([arr["x"], arr["y"]])
+    conf = arr["confidence"] if "confidence" in columns else None
+    return Detections(arr["frame"], camera, xy, cam_names, label, lab_names, conf)
+
+
+def _read_npz(path: str, camera_names, label_names) -> Detections:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise FormatError(path, f"not a readable .npz: {e}") from None
+    for k in _REQUIRED:
+        if k not in d:
+            raise FormatError(path, f"missing array {k!r} ({_EXPECTED})")
+    n = d["frame"].shape[0] if d["frame"].ndim == 1 else -1
+    for k in ("frame", "camera", "x", "y", "label", "confidence"):
+        if k in d and (d[k].ndim != 1 or d[k].shape[0] != n):
+            raise FormatError(path, f"array {k!r}: expected shape ({max(n, 0)},), found {d[k].shape}")
+
+    def names(key, given, what, allow_empty):
+        col = d[key]
+        if col.dtype.kind in "US":
+            col = np.char.encode(col, "utf-8") if col.dtype.kind == "U" else col
+            return _names_to_index(path, None, col, given, what, allow_empty)
+        if col.dtype.kind not in "iu":
+            raise FormatError(path, f"array {key!r}: expected names or integer indices, found {col.dtype}")
+        table = d.get(f"{key}_names")
+        if table is None:
+            raise FormatError(path, f"array {key!r} holds indices but there is no {key}_names array")
+        table = tuple(str(s) for s in table.tolist())
+        idx = col.astype(np.int64)
+        lo = -1 if allow_empty else 0
+        if idx.size and (idx.min() < lo or idx.max() >= len(table)):
+            raise FormatError(path, f"array {key!r}: index out of range for {len(table)} {key}_names")
+        if given is not None:
+            given = tuple(str(s) for s in given)
+            missing = [t for t in table if t not in given]
+            if missing:
+                raise FormatError(path, f"{what}: unknown name {missing[0]!r}")
+            remap = np.array([given.index(t) for t in table] + [-1], np.int64)
+            return remap[idx], given
+        return idx, table
+
+    camera, cam_names = names("camera", camera_names, "camera", False)
+    if "label" in d:
+        label, lab_names = names("label", label_names, "label", True)
+    else:
+        label, lab_names = None, () if label_names is None else tuple(label_names)
+    frame = d["frame"]
+    if frame.dtype.kind not in "iu":
+        raise FormatError(path, f"array 'frame': expected integers, found {frame.dtype}")
+    xy = np.column_stack([d["x"], d["y"]]).astype(np.float64)
+    conf = d["confidence"].astype(np.float64) if "confidence" in d else None
+    if frame.size and frame.min() < 0:
+        raise FormatError(path, "array 'frame': negative frame index")
+    if not np.all(np.isfinite(xy)) or (conf is not None and not np.all(np.isfinite(conf))):
+        raise FormatError(path, "non-finite x, y or confidence")
+    return Detections(frame, camera, xy, cam_names, label, lab_names, conf)
+
+
+def read_detections(path: str | os.PathLike, camera_names=None, label_names=None) -> Detections:
+    """Read a detections CSV or ``.npz``. ``camera_names`` (e.g. ``rig.names``) fixes the camera order (a
+    camera not in it is an error naming its first line); otherwise the file's names sorted. Likewise
+    ``label_names``. Raises `FormatError` naming the line."""
+    path = str(path)
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise FormatError(path, f"cannot read: {e.strerror or e}") from None
+    if path.lower().endswith(".npz") or data.startswith(b"PK\x03\x04"):
+        return _read_npz(path, camera_names, label_names)
+    return _read_csv(path, data, camera_names, label_names)
+
+
+# ---------------------------------------------------------------------------------------------- writing
+
+
+def _csv_name(name: str) -> str:
+    if "\n" in name or "\r" in name:
+        raise ValueError(f"name {name!r} contains a line break")
+    if any(ch in name for ch in ',"') or name != name.strip():
+        return '"' + name.replace('"', '""') + '"'
+    return name
+
+
+def format_detections_csv(det: Detections) -> bytes:
+    """CSV bytes of ``det``: header ``frame,camera,x,y`` (+ ``label`` if any detection is labelled, +
+    ``confidence`` if present), one row per detection, floats as Python's repr (exact round trip), ``\\n``."""
+    cols = ["frame", "camera", "x", "y"]
+    values = [det.frame.tolist(), np.array([_csv_name(n) for n in det.camera_names] + [""],
+                                           dtype=object)[det.camera].tolist(),
+              det.xy[:, 0].tolist(), det.xy[:, 1].tolist()]
+    fmt = ["{}", "{}", "{!r}", "{!r}"]
+    if det.labelled:
+        names = np.array([_csv_name(n) for n in det.label_names] + [""], dtype=object)  # -1 -> ""
+        cols.append("label")
+        values.append(names[det.label].tolist())
+        fmt.append("{}")
+    if det.confidence is not None:
+        cols.append("confidence")
+        values.append(det.confidence.tolist())
+        fmt.append("{!r}")
+    row = ",".join(fmt) + "\n"
+    body = "".join(map(row.format, *values))
+    return (",".join(cols) + "\n" + body).encode("utf-8")
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """A deterministic .npz (fixed timestamps, sorted members, deflate)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
+
+
+def write_detections(path: str | os.PathLike, det: Detections, overwrite: bool = True) -> Path:
+    """Write ``det`` as CSV, or as ``.npz`` when the name ends in .npz (arrays frame, camera (indices),
+    camera_names, x, y, label and label_names when labelled, confidence when present); atomic,
+    deterministic bytes."""
+    if str(path).lower().endswith(".npz"):
+        arrays = {"frame": det.frame, "camera": det.camera, "x": det.xy[:, 0], "y": det.xy[:, 1],
+                  "camera_names": np.array(det.camera_names, dtype=str)}
+        if det.labelled:
+            arrays["label"] = det.label
+            arrays["label_names"] = np.array(det.label_names, dtype=str)
+        if det.confidence is not None:
+            arrays["confidence"] = det.confidence
+        data = _npz_bytes(arrays)
+    else:
+        data = format_detections_csv(det)
+    return write_bytes_atomic(path, data, overwrite=overwrite)
+

@@ -1,0 +1,288 @@
+"""Synthetic calibration data: a board waved through the capture volume, the board lying on the floor (it
+sets the world frame), the grey images every camera takes of them, and a 3-marker wand wave as 2D detections.
+
+World: metres, Z-up. Board poses are (rvec, tvec) board -> world: x_world = R(rvec) x_board + tvec, in the
+board frame of `mocap.calibrate.boards` (origin at the outer corner of the square grid, x along a row, y down
+the printed page, the printed face looking along -z).
+
+Floor pose: the board lies face up on the floor (z = 0) with inner corner 0 (ChArUco id 0; a checkerboard's
+first corner) at the world origin, world +X toward corner 1 (along the first row of corners), +Z up out of the
+printed face and +Y = Z x X, toward the top edge of the page (row 0's side): every other corner has Y <= 0.
+"""
+
+from __future__ import annotations
+
+import os
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mocap.calibrate.boards import BoardSpec
+from mocap.cameras import CameraRig
+from mocap.io._numformat import format_fixed_rows
+from mocap.io.atomic import write_bytes_atomic
+from mocap.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
+from mocap.synth.board_render import project_world, render_board_view, visible_corners
+
+__all__ = ["board_wave_poses", "floor_pose", "render_calibration_images", "encode_png", "wand_wave",
+           "wand_detections", "WandDetections", "format_wand_csv", "write_wand_csv", "read_wand_csv",
+           "DEFAULT_WAND_SPACING", "PNG_PARAMS"]
+
+DEFAULT_WAND_SPACING = (0.0, 0.2, 0.5)  # metres along the wand: 0.2 m and 0.3 m gaps tell the ends apart
+# zlib level 1, Huffman coding only, no PNG row filter: for noisy grey images this is both the fastest
+# (~15 ms for 2048x1088) and the smallest of OpenCV's PNG settings
+PNG_PARAMS = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+              cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE)
+
+
+def _volume(volume_min, volume_max):
+    lo = np.asarray(volume_min, np.float64).reshape(3)
+    hi = np.asarray(volume_max, np.float64).reshape(3)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise ValueError("volume_min and volume_max must be finite, volume_min < volume_max on every axis")
+    return lo, hi
+
+
+def _smooth_unit(rng, t: np.ndarray, cycles, n_terms: int = 3) -> np.ndarray:
+    """(len(t),) a smooth signal in [-1, 1] reaching +-1: a main sinusoid of ``cycles`` periods over t in
+    [0, 1] plus smaller harmonics of random frequency and phase, scaled by its largest magnitude."""
+    f = np.concatenate([[cycles], cycles * rng.uniform(1.3, 2.6, n_terms - 1)])
+    a = np.concatenate([[1.0], rng.uniform(0.15, 0.35, n_terms - 1)])
+    phase = rng.uniform(0, 2 * np.pi, n_terms)
+    s = np.sum(a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + phase[:, None]), axis=0)
+    return s / np.max(np.abs(s))
+
+
+def _rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
+    return quat_to_matrix(quat_from_rotvec(v))
+
+
+def board_wave_poses(volume_min, volume_max, n_poses: int = 60, max_tilt_deg: float = 60.0, seed: int = 0, *,
+                     spec: BoardSpec | None = None, turns: float = 2.0, max_roll_deg: float = 20.0):
+    """A board waved along a smooth path through the volume: ``n_poses`` (rvec, tvec) board -> world poses.
+
+    The board stands upright (rows of squares horizontal, row 0 on top) facing horizontally, its facing
+    direction turning ``turns`` times round the vertical over the wave so every camera of a ring around the
+    volume sees its printed face in some poses; it is tilted about an in-plane axis by up to
+    ``max_tilt_deg`` (the angle between its normal and the horizontal) and rolled about its normal by up to
+    ``max_roll_deg``. Its centre (the board origin when ``spec`` is None) follows a Lissajous-like path
+    reaching the volume's faces, inset by half the board's diagonal when ``spec`` is given."""
+    lo, hi = _volume(volume_min, volume_max)
+    n = int(n_poses)
+    if n < 1:
+        raise ValueError(f"n_poses must be at least 1, not {n_poses}")
+    if not 0 <= max_tilt_deg < 90:
+        raise ValueError(f"max_tilt_deg must be in [0, 90), not {max_tilt_deg}")
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, n)
+    inset = 0.0 if spec is None else 0.5 * float(np.hypot(*spec.size))
+    half = np.maximum((hi - lo) / 2 - inset, 0.0)
+    centre = (lo + hi) / 2 + half * np.stack([_smooth_unit(rng, t, c) for c in (1.0, 1.5, 2.5)], axis=1)
+    yaw = rng.uniform(0, 2 * np.pi) + 2 * np.pi * turns * t
+    face = np.stack([np.cos(yaw), np.sin(yaw), np.zeros(n)], axis=1)  # where the printed face looks
+    z_b = -face
+    y_b = np.tile([0.0, 0.0, -1.0], (n, 1))
+    x_b = np.cross(y_b, z_b)
+    R0 = np.stack([x_b, y_b, z_b], axis=2)  # columns: board axes in the world
+    tilt = np.stack([_smooth_unit(rng, t, c) for c in (3.3, 2.7)], axis=1)
+    tilt /= np.maximum(1.0, np.linalg.norm(tilt, axis=1))[:, None]
+    tilt *= np.radians(max_tilt_deg)
+    tilt_world = np.einsum("nij,nj->ni", R0[:, :, :2], tilt)  # an in-plane axis, scaled by the angle
+    roll = np.radians(max_roll_deg) * _smooth_unit(rng, t, 1.7)
+    R = _rotvec_to_matrix(tilt_world) @ R0 @ _rotvec_to_matrix(np.outer(roll, [0.0, 0.0, 1.0]))
+    mid = np.zeros(3) if spec is None else np.array([spec.size[0] / 2, spec.size[1] / 2, 0.0])
+    tvec = centre - R @ mid
+    return [(rv, tv) for rv, tv in zip(quat_to_rotvec(quat_from_matrix(R)), tvec, strict=True)]
+
+
+def floor_pose(spec: BoardSpec):
+    """(rvec, tvec) board -> world of the board lying on the floor, corner 0 at the origin (module docstring):
+    a half turn about X (board y -> world -Y, board z -> world -Z)."""
+    x0, y0, _ = spec.object_points()[0]
+    return np.array([np.pi, 0.0, 0.0]), np.array([-x0, y0, 0.0])
+
+
+def encode_png(img: np.ndarray) -> bytes:
+    """PNG bytes of a uint8 image with the fixed `PNG_PARAMS` (deterministic)."""
+    ok, buf = cv2.imencode(".png", img, list(PNG_PARAMS))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def _image_rng(seed: int, cam: int, stem: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(cam), zlib.crc32(stem.encode())]))
+
+
+def render_calibration_images(spec: BoardSpec, rig: CameraRig, poses, out_dir, seed: int = 0,
+                              progress=None, *, names=None, min_visible: float = 0.3, blur_px=(0.5, 1.0),
+                              noise_std=(1.0, 3.0), gain=(0.75, 1.25), offset=(-8.0, 8.0)):
+    """Render every camera's view of every pose and write ``out_dir/CAM/STEM.png`` (STEM: ``names[i]`` or the
+    pose index as ``NNNN``; CAM: the camera's name) atomically; deterministic in ``seed`` (each image's
+    randomness comes from (seed, camera index, STEM) alone). A view is skipped when fewer than
+    ``min_visible`` of the inner corners are visible (in front, inside the image, printed face toward the
+    camera). Per image, uniform in the (low, high) ranges: blur sigma (px), read noise (DN), exposure gain
+    and offset (DN). progress(done, total) is called after each view. Returns [(camera name, pose index,
+    path)] of the files written."""
+    poses = list(poses)
+    stems = [f"{i:04d}" for i in range(len(poses))] if names is None else [str(s) for s in names]
+    if len(stems) != len(poses) or len(set(stems)) != len(stems):
+        raise ValueError("names must give one distinct file stem per pose")
+    out_dir = Path(out_dir)
+    total, done, written = rig.n_cameras * len(poses), 0, []
+    for c in range(rig.n_cameras):  # camera-major: one camera's ray map is cached at a time
+        cam_dir = out_dir / rig.names[c]
+        for i, pose in enumerate(poses):
+            _, ok = visible_corners(spec, rig, c, pose)
+            img = None
+            if ok.mean() >= min_visible:
+                rng = _image_rng(seed, c, stems[i])
+                img = render_board_view(spec, rig, c, pose, blur_sigma_px=rng.uniform(*blur_px),
+                                        noise_std=rng.uniform(*noise_std),
+                                        exposure=(rng.uniform(*gain), rng.uniform(*offset)), rng=rng)
+            if img is not None:
+                buf = encode_png(img)
+                cam_dir.mkdir(parents=True, exist_ok=True)
+                path = cam_dir / f"{stems[i]}.png"
+                write_bytes_atomic(path, buf)
+                written.append((rig.names[c], i, path))
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    return written
+
+
+# -------------------------------------------------------------------------------------------------- wand
+def wand_wave(volume_min, volume_max, duration_s: float = 20.0, fps: float = 120.0,
+              spacing=DEFAULT_WAND_SPACING, seed: int = 0) -> np.ndarray:
+    """(F, M, 3) world positions (metres) of the M collinear markers of a rigid wand waved through the whole
+    volume for ``duration_s`` at ``fps`` (F = round(duration_s * fps)); ``spacing``: (M,) increasing marker
+    positions along the wand (metres, uneven so the ends differ). The wand's midpoint follows a smooth
+    Lissajous-like path reaching every face of the volume inset by half the wand's length (so every marker
+    stays inside); its direction turns about the vertical and pitches up to 70 degrees."""
+    lo, hi = _volume(volume_min, volume_max)
+    s = np.asarray(spacing, np.float64).reshape(-1)
+    if s.size < 2 or not np.all(np.diff(s) > 0) or not np.all(np.isfinite(s)):
+        raise ValueError(f"wand spacing must be increasing positions in metres, not {spacing!r}")
+    half_len = (s[-1] - s[0]) / 2
+    half = (hi - lo) / 2 - half_len
+    if np.any(half <= 0):
+        raise ValueError(f"the volume must be larger than the wand ({2 * half_len:g} m) on every axis")
+    n = int(round(duration_s * fps))
+    if n < 2:
+        raise ValueError("the wave needs at least 2 frames")
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / (n - 1)
+    cycles = duration_s / 20.0 * np.array([2.0, 3.0, 7.0])  # per 20 s: 2 and 3 sweeps across, 7 up and down
+    mid = (lo + hi) / 2 + half * np.stack([_smooth_unit(rng, t, c) for c in cycles], axis=1)
+    az = rng.uniform(0, 2 * np.pi) + 2 * np.pi * (duration_s / 10.0) * t + 0.6 * _smooth_unit(rng, t, 3.0)
+    el = np.radians(70.0) * _smooth_unit(rng, t, duration_s / 20.0 * 5.0)
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    offs = s - (s[0] + s[-1]) / 2
+    return mid[:, None, :] + offs[None, :, None] * d[:, None, :]
+
+
+@dataclass(frozen=True, eq=False)
+class WandDetections:
+    """Rows sorted by (frame, camera, x). frame: (N,) int64; camera: (N,) int64 camera index; xy: (N, 2)
+    float64 raw (distorted) pixels, OpenCV convention (origin at the centre of the top-left pixel); marker:
+    (N,) int64 index 0..M-1 along the wand (ground truth; real systems do not give it)."""
+
+    frame: np.ndarray
+    camera: np.ndarray
+    xy: np.ndarray
+    marker: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.frame.shape[0])
+
+
+def wand_detections(rig: CameraRig, wand_world: np.ndarray, noise_px: float = 0.2, seed: int = 0, *,
+                    min_separation_px: float = 2.0) -> WandDetections:
+    """Every camera's 2D detections of the wand markers (F, M, 3) world metres: projected through the full
+    OpenCV model, plus Gaussian noise of ``noise_px`` per axis; dropped where behind the camera, outside its
+    field of view or outside the image, and both of a pair closer than ``min_separation_px`` (their blobs
+    would merge)."""
+    W = np.asarray(wand_world, np.float64)
+    if W.ndim != 3 or W.shape[2] != 3:
+        raise ValueError(f"wand positions must be (frames, markers, 3), not {W.shape}")
+    F, M, _ = W.shape
+    rng = np.random.default_rng(seed)
+    parts = []
+    for c in range(rig.n_cameras):  # a loop over cameras; each projects all frames at once
+        uv, ok = project_world(rig, c, W.reshape(-1, 3))
+        uv = uv.reshape(F, M, 2) + rng.normal(0.0, noise_px, (F, M, 2))
+        ok = ok.reshape(F, M)
+        w, h = rig.sizes[c]
+        ok &= (uv[..., 0] >= -0.5) & (uv[..., 0] <= w - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] <= h - 0.5)
+        if min_separation_px > 0 and M > 1:
+            d = np.linalg.norm(uv[:, :, None] - uv[:, None, :], axis=-1)
+            d[:, np.arange(M), np.arange(M)] = np.inf
+            close = (d < min_separation_px) & ok[:, :, None] & ok[:, None, :]
+            ok &= ~close.any(axis=2)
+        f, m = np.nonzero(ok)
+        parts.append((f, np.full(f.size, c), uv[f, m], m))
+    frame, cam, xy, marker = (np.concatenate([p[k] for p in parts]) for k in range(4))
+    order = np.lexsort((xy[:, 0], cam, frame))
+    return WandDetections(frame[order].astype(np.int64), cam[order].astype(np.int64), xy[order],
+                          marker[order].astype(np.int64))
+
+
+def format_wand_csv(det: WandDetections, camera_names, *, marker: bool = True, decimals: int = 4) -> bytes:
+    """CSV text: header ``frame,camera,x,y`` (``,marker`` when ``marker``), one row per detection, camera
+    by name, x and y with ``decimals`` decimals, ``\\n`` line ends."""
+    names = [str(n) for n in camera_names]
+    if any("," in n or "\n" in n for n in names):
+        raise ValueError("camera names for CSV must not contain ',' or newlines")
+    head = b"frame,camera,x,y,marker\n" if marker else b"frame,camera,x,y\n"
+    if len(det) == 0:
+        return head
+    xy = format_fixed_rows(det.xy, decimals, sep=b",", newline=b"\n").split(b"\n")[:-1]
+    name_b = [n.encode() for n in names]
+    frames, cams = det.frame.tolist(), det.camera.tolist()
+    if marker:  # a list comprehension over rows: the numbers themselves are formatted vectorised above
+        rows = [b"%d,%s,%s,%d" % r for r in zip(frames, [name_b[c] for c in cams], xy, det.marker.tolist(),
+                                                       strict=True)]
+    else:
+        rows = [b"%d,%s,%s" % r for r in zip(frames, [name_b[c] for c in cams], xy, strict=True)]
+    return head + b"\n".join(rows) + b"\n"
+
+
+def write_wand_csv(path: str | os.PathLike, det: WandDetections, camera_names, *, marker: bool = True,
+                   decimals: int = 4, overwrite: bool = True) -> Path:
+    """Write `format_wand_csv` atomically (``calibration/wand.csv``). Returns the path."""
+    return write_bytes_atomic(path, format_wand_csv(det, camera_names, marker=marker, decimals=decimals),
+                              overwrite=overwrite)
+
+
+def read_wand_csv(path: str | os.PathLike, camera_names) -> WandDetections:
+    """Read a wand CSV (with or without the ``marker`` column: -1 when absent); cameras by name in
+    ``camera_names``. ValueError naming the file on a bad header, row, number or an unknown camera."""
+    text = Path(path).read_bytes()
+    lines = text.splitlines()
+    head = lines[0].decode().strip() if lines else ""
+    if head not in ("frame,camera,x,y", "frame,camera,x,y,marker"):
+        raise ValueError(f"{path}: header {head!r}, expected frame,camera,x,y[,marker]")
+    has_marker = head.endswith(",marker")
+    ncol = 5 if has_marker else 4
+    if len(lines) < 2:
+        z = np.zeros(0, np.int64)
+        return WandDetections(z, z, np.zeros((0, 2)), z)
+    cols = np.array([ln.split(b",") for ln in lines[1:] if ln.strip()], dtype=object)
+    if cols.ndim != 2 or cols.shape[1] != ncol:
+        raise ValueError(f"{path}: every row needs {ncol} columns")
+    index = {n.encode(): i for i, n in enumerate(camera_names)}
+    unknown = set(cols[:, 1].tolist()) - set(index)
+    if unknown:
+        raise ValueError(f"{path}: unknown camera {sorted(unknown)[0].decode()!r}")
+    cam = np.array([index[n] for n in cols[:, 1].tolist()], np.int64)
+    try:
+        frame = cols[:, 0].astype(np.int64)
+        xy = cols[:, 2:4].astype(np.float64)
+        marker = cols[:, 4].astype(np.int64) if has_marker else np.full(len(frame), -1, np.int64)
+    except ValueError as e:
+        raise ValueError(f"{path}: a frame, x, y or marker value is not a number ({e})") from None
+    return WandDetections(frame, cam, xy, marker)

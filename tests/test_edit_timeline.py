@@ -1,0 +1,183 @@
+"""cut, copy, paste, concat, loop: exact splits and joins, ground alignment, seams without pops, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_edit_support import humanoid, max_angle_deg, random_motion, real_takes
+
+from mocap.edit import concat, copy, cut, loop, paste
+from mocap.edit.blend import joint_speeds
+from mocap.edit.rigid import ground_pose, reference_joint
+from mocap.errors import MocapError, UsageError
+from mocap.motion import Motion
+
+SETTINGS = settings(max_examples=25, deadline=None)
+
+
+def _speeds(m: Motion) -> np.ndarray:
+    return joint_speeds(m.skeleton, m.rotations, m.positions, m.frame_time)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 150), data=st.data())
+def test_cut_then_concat_is_exact(seed, n, data):
+    m = random_motion(seed, n)
+    k = data.draw(st.integers(0, n - 1))
+    back = concat(cut(m, 0, k), cut(m, k))
+    assert back.n_frames == n
+    assert np.array_equal(back.rotations, m.rotations) and np.array_equal(back.positions, m.positions)
+
+
+def test_cut_then_concat_is_exact_on_real_takes():
+    for name, m in real_takes():
+        for k in (0, 1, m.n_frames // 3, m.n_frames - 1):
+            back = concat(cut(m, 0, k), cut(m, k))
+            assert np.array_equal(back.rotations, m.rotations), name
+            assert np.array_equal(back.positions, m.positions), name
+        pieces = [cut(m, a, b) for a, b in ((0, 50), (50, 51), (51, m.n_frames - 1))]
+        assert np.array_equal(concat(*pieces).rotations, m.rotations)
+
+
+def test_cut_keeps_an_inclusive_range():
+    m = random_motion(1, 100)
+    c = cut(m, 10, 20)
+    assert c.n_frames == 11 and np.array_equal(c.rotations, m.rotations[10:21])
+    assert c.duration == pytest.approx(10 * m.frame_time)
+    c.rotations[:] = 0  # a copy: the input is untouched
+    assert np.all(m.rotations[10:21, :, 0] != 0) or np.any(m.rotations[10:21] != 0)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), blend=st.integers(0, 20))
+def test_concat_aligns_the_clip_on_the_ground(seed, blend):
+    a = random_motion(seed, 80)
+    b = random_motion(seed + 1, 90)
+    out = concat(a, b, blend=blend)
+    assert out.n_frames == a.n_frames + b.n_frames - 1 - blend
+    ref = reference_joint(a)
+    # B's frame that plays when A ends (frame `blend` of B) lands where A ends: position and heading.
+    pa, ha = ground_pose(a, a.n_frames - 1, ref)
+    po, ho = ground_pose(out, a.n_frames - 1, ref)
+    assert np.allclose(po, pa, atol=1e-9)
+    assert np.isclose(np.angle(np.exp(1j * (ho - ha))), 0, atol=1e-9)
+    # heights and joint angles of B are kept after the seam
+    tail = out.rotations[a.n_frames:]
+    assert max_angle_deg(tail[:, 1:], b.rotations[blend + 1:, 1:]) < 1e-9
+    assert np.allclose(out.positions[a.n_frames:, 0, 2], b.positions[blend + 1:, 0, 2], atol=1e-12)
+    # frames before the window are A's, bit for bit
+    k = a.n_frames - 1 - blend
+    assert np.array_equal(out.rotations[:k], a.rotations[:k])
+
+
+def test_concat_without_alignment_keeps_the_clip_in_place():
+    a, b = random_motion(3, 50), random_motion(4, 50)
+    out = concat(a, b, align=False)
+    assert np.array_equal(out.rotations[49:], b.rotations) and np.array_equal(out.positions[49:], b.positions)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), k=st.integers(50, 100), gap=st.integers(0, 60), blend=st.integers(24, 48))
+def test_blended_seam_is_no_faster_than_the_clips(seed, k, gap, blend):
+    # blends of 0.4 to 0.8 s between two parts of a take (shorter fades between distant poses cannot
+    # both finish in time and stay under the clips' speed)
+    m = random_motion(seed, 260, max_hz=1.5)
+    a, b = cut(m, 0, k), cut(m, k + gap)
+    out = concat(a, b, blend=blend)
+    limit = max(_speeds(a).max(), _speeds(b).max())
+    window = _speeds(out)[a.n_frames - 2 - blend:a.n_frames]
+    assert window.max() <= limit * (1 + 1e-9)
+
+
+def test_blended_seams_of_real_takes_are_no_faster_than_the_clips():
+    takes = real_takes()
+    for na, a in takes:
+        for nb, b in takes:
+            n = int(round(0.5 * a.fps))
+            out = concat(a, b, blend=n)
+            limit = max(_speeds(a).max(), _speeds(b).max())
+            window = _speeds(out)[a.n_frames - 2 - n:a.n_frames]
+            assert window.max() <= limit * (1 + 1e-9), (na, nb)
+        looped = loop(a, int(round(0.33 * a.fps)))
+        twice = concat(looped, looped)
+        assert _speeds(twice).max() <= _speeds(a).max() * (1 + 1e-9), na
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), n=st.integers(60, 200), data=st.data())
+def test_loop_is_cyclic(seed, n, data):
+    m = random_motion(seed, n)
+    blend = data.draw(st.integers(24, (n - 1) // 2))  # fades of 0.4 s or more
+    out = loop(m, blend)
+    assert out.n_frames == n - blend
+    # the last frame is the first frame's pose (joints below the root), the take moved by one cycle
+    assert max_angle_deg(out.rotations[-1, 1:], out.rotations[0, 1:]) < 1e-9
+    assert np.allclose(out.positions[-1, 0, 2], out.positions[0, 0, 2], atol=1e-12)
+    # played back to back there is no pop: even from a clip that is not cyclic at all
+    twice = concat(out, out)
+    assert twice.n_frames == 2 * out.n_frames - 1
+    assert _speeds(twice).max() <= _speeds(m).max() * 1.25
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), period=st.integers(60, 150), blend=st.integers(12, 40))
+def test_loop_of_a_roughly_cyclic_clip_is_no_faster_than_the_clip(seed, period, blend):
+    # one cycle plus the blend (the poses of the clip's end and start agree up to the root's travel)
+    m = random_motion(seed, period + blend + 1, period=period / 60.0)
+    twice = concat(loop(m, blend), loop(m, blend))
+    assert _speeds(twice).max() <= _speeds(m).max() * (1 + 1e-9)
+
+
+def test_paste_insert_and_replace_frame_counts():
+    m = random_motion(5, 100)
+    clip = random_motion(6, 30)
+    ins = paste(m, clip, at=40)
+    assert ins.n_frames == 100 + 30 - 1  # the clip's duration is added
+    assert np.array_equal(ins.rotations[:40], m.rotations[:40])
+    assert max_angle_deg(ins.rotations[40:69, 1:], clip.rotations[:29, 1:]) < 1e-9
+    assert max_angle_deg(ins.rotations[69:, 1:], m.rotations[40:, 1:]) < 1e-9
+    rep = paste(m, clip, replace=(20, 60))
+    assert rep.n_frames == 20 + 30 + (100 - 60) - 1
+    assert max_angle_deg(rep.rotations[-40:, 1:], m.rotations[60:, 1:]) < 1e-9
+    dup = copy(m, 10, 30, at=50, blend=5)
+    assert dup.n_frames == 100 + 20 - 2 * 5
+
+
+def test_copy_of_a_span_over_itself_is_the_identity():
+    m = random_motion(7, 80)
+    same = copy(m, 20, 40, replace=(20, 40))
+    assert np.allclose(same.rotations, m.rotations, atol=1e-12)
+    assert np.allclose(same.positions, m.positions, atol=1e-12)
+
+
+@pytest.mark.parametrize("call,needle", [
+    (lambda m: cut(m, 0, 500), "--end must be a frame in 0..99"),
+    (lambda m: cut(m, -1, 5), "--start must be a frame in 0..99"),
+    (lambda m: cut(m, 50, 10), "--end (10) must not be before --start (50)"),
+    (lambda m: concat(m, m, blend=200), "--blend must be a whole number of frames in 0..99"),
+    (lambda m: loop(m, 60), "--blend must be a whole number of frames in 1..49"),
+    (lambda m: paste(m, m), "give exactly one of --at"),
+    (lambda m: paste(m, m, at=100), "--at must be a frame in 0..99"),
+])
+def test_bad_ranges_are_usage_errors(call, needle):
+    with pytest.raises(UsageError) as e:
+        call(random_motion(8, 100))
+    assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_mismatched_skeletons_and_rates_are_clear_errors():
+    m = random_motion(9, 50)
+    sk = humanoid()
+    other = Motion(sk.with_channels(sk.channels), m.rotations[:, ::-1].copy(), m.positions, m.frame_time)
+    names = tuple(n.replace("Head", "Skull") for n in sk.names)
+    renamed = type(sk)(names, sk.parents, sk.offsets, sk.channels)
+    with pytest.raises(MocapError, match="joint 3 is 'Skull', expected 'Head'"):
+        concat(m, Motion(renamed, m.rotations, m.positions, m.frame_time))
+    with pytest.raises(MocapError, match="30 fps, the motion at 60 fps"):
+        concat(m, m.replace(frame_time=1 / 30))
+    fewer = type(sk)(sk.names[:3], sk.parents[:3], sk.offsets[:3], sk.channels[:3])
+    with pytest.raises(MocapError, match="3 joints instead of 12"):
+        paste(m, Motion(fewer, m.rotations[:, :3], m.positions, m.frame_time), at=3)
+    assert other.n_frames == 50
