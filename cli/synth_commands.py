@@ -14,7 +14,7 @@ def register(sub) -> None:
                     "(2D marker detections with occlusion, merging, dropouts, noise and ghosts), "
                     "calibration board images, a floor board and a wand wave, plus the ground truth "
                     "(calibration, 3D markers, motion). Deterministic for a given --seed.")
-    p.add_argument("session", help="folder to create (SESSION/session.toml and the layout of docs/formats.md)")
+    p.add_argument("session", help="folder to create (session.toml and the layout in docs/formats.md)")
     p.add_argument("--motion", default="walk",
                    help="preset walk, jumping-jacks or rom, or a BVH file (default walk)")
     p.add_argument("--markerset", help="marker set TOML (default: the built-in Plug-in Gait set for presets, "
@@ -34,7 +34,7 @@ def register(sub) -> None:
                    help="also render infrared-style frames of the first --image-frames frames")
     p.add_argument("--image-frames", type=int, default=24, help="frames rendered with --images (default 24)")
     p.add_argument("--board", default=None,
-                   help="calibration board spec (default charuco:9x6:0.1:0.075:DICT_4X4_50)")
+                   help="calibration board spec (default charuco:7x5:0.16:0.12:DICT_4X4_50)")
     p.add_argument("--calib-poses", type=int, default=60, help="board poses waved through the volume (60)")
     p.add_argument("--wand-duration", type=float, default=20.0, help="seconds of wand wave (default 20)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

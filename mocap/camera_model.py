@@ -40,10 +40,6 @@ __all__ = [
 _Z_MIN = 1e-12  # |z_cam| below this is clamped (keeps values and gradients finite at the camera centre)
 
 
-def _select(a, camera):
-    return a if camera is None else a[camera]
-
-
 def camera_params(cams, camera=None) -> dict:
     """``{"K", "dist", "rvec", "tvec"}`` of a `CameraRig` or mapping; ``dist`` padded to 5 coefficients.
 
@@ -150,22 +146,30 @@ def undistort_points(cams, camera, xy, iterations: int = 12):
     fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
     yd = (xy[..., 1] - cy) / fy
     xd = (xy[..., 0] - cx - s * yd) / fx
-    target = xp.stack([xd, yd], axis=-1)
     k1, k2, p1, p2, k3 = (dist[i] for i in range(5))
-    x, y = xd, yd
-    for _ in range(iterations):
+
+    def step(_, xy_):
+        x, y = xy_
         r2 = x * x + y * y
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-        fx_ = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - target[..., 0]
-        fy_ = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - target[..., 1]
+        fx_ = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+        fy_ = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
         jxx = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
         jxy = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
         jyy = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
         det = jxx * jyy - jxy * jxy
         det = xp.where(xp.abs(det) < 1e-12, 1e-12, det)
-        x = x - (jyy * fx_ - jxy * fy_) / det
-        y = y - (jxx * fy_ - jxy * fx_) / det
+        return x - (jyy * fx_ - jxy * fy_) / det, y - (jxx * fy_ - jxy * fx_) / det
+
+    if xp is np:
+        x, y = xd, yd
+        for i in range(iterations):
+            x, y = step(i, (x, y))
+    else:  # a real loop: unrolled, XLA's fusion would recompute shared terms exponentially often
+        import jax
+
+        x, y = jax.lax.fori_loop(0, iterations, step, (xd, yd))
     return xp.stack([x, y], axis=-1)
 
 

@@ -16,8 +16,8 @@ import numpy as np
 __all__ = ["CameraRig"]
 
 
-def _ro(a) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.array(a)  # a copy, keeping the dtype
     a.setflags(write=False)
     return a
 

@@ -1,4 +1,4 @@
-"""Fast numpy kernels for the editing hot paths (filters, resampling) on long takes.
+"""Fast numpy kernels for the editing hot paths (the filters) on long takes.
 
 The same quaternion maths as ``mocap.rotations`` (which the tests compare them with), laid out for speed:
 arrays are component-major, ``(4, n)`` quaternions (w, x, y, z) and ``(3, n)`` rotation vectors with each
@@ -16,14 +16,13 @@ __all__ = [
     "joint_chunks",
     "parallel_map",
     "to_component_major",
+    "frames_last",
+    "frames_first",
     "continuous",
     "normalize",
     "log_residual",
     "apply_residual",
-    "slerp",
     "odd_pad",
-    "bspline_coefficients",
-    "bspline_sample",
 ]
 
 _PIECE = 32768  # samples per piece of the elementwise kernels (a few hundred kB per array: in cache)
@@ -50,9 +49,29 @@ def parallel_map(fn, items) -> list:
         return list(pool.map(fn, items))
 
 
-def to_component_major(rot: np.ndarray, joints: slice) -> np.ndarray:
-    """(4, J', F) contiguous copy of ``rot[:, joints]`` for rotations (F, J, 4)."""
-    return np.ascontiguousarray(rot[:, joints].transpose(2, 1, 0))
+def to_component_major(rot: np.ndarray, joints) -> np.ndarray:
+    """(C, J', F) contiguous copy of ``rot[:, joints]`` for frames (F, J, C) (a slice or an index array)."""
+    src = rot[:, joints]
+    out = np.empty(src.shape[::-1])
+    frames_last(out, src)
+    return out
+
+
+def frames_last(dst: np.ndarray, src: np.ndarray, block: int = 1024) -> np.ndarray:
+    """``dst[...] = src.T`` for ``src`` with frames first and ``dst`` with frames last, in blocks of frames
+    (several times faster than one strided copy of a long take)."""
+    f = src.shape[0]
+    for a in range(0, f, block):
+        dst[..., a:a + block] = src[a:a + block].T
+    return dst
+
+
+def frames_first(dst: np.ndarray, src: np.ndarray, block: int = 1024) -> np.ndarray:
+    """``dst[...] = src.T`` for ``src`` with frames last and ``dst`` with frames first, in blocks."""
+    f = src.shape[-1]
+    for a in range(0, f, block):
+        dst[a:a + block] = src[..., a:a + block].T
+    return dst
 
 
 def continuous(x: np.ndarray) -> np.ndarray:
@@ -205,22 +224,6 @@ def _apply_residual(m, r, out):
     oz += t
 
 
-def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(4, ..., K) slerp from q0 to q1 (unit, dots >= 0) at fractions u (K,), along the shortest arc of the
-    pair as given (callers make the sequence hemisphere-continuous first); renormalised."""
-    d = q1 - q0
-    s = q1 + q0
-    omega = 2.0 * np.arctan2(np.sqrt(np.einsum("c...,c...->...", d, d)),
-                             np.sqrt(np.einsum("c...,c...->...", s, s)))
-    small = omega < 1e-6
-    sin_o = np.sin(np.where(small, 1.0, omega))
-    a = np.sin((1.0 - u) * omega) / sin_o
-    b = np.sin(u * omega) / sin_o
-    a = np.where(small, 1.0 - u, a)
-    b = np.where(small, u, b)
-    return normalize(a * q0 + b * q1)
-
-
 def odd_pad(x: np.ndarray, pad: int) -> np.ndarray:
     """``x`` extended by ``pad`` samples at both ends of the last axis by point reflection about the end
     samples (``2 x[0] - x[k]``): linear trends continue, so filters and splines do not bend at the ends."""
@@ -231,45 +234,3 @@ def odd_pad(x: np.ndarray, pad: int) -> np.ndarray:
     left = 2.0 * x[..., :1] - x[..., pad:0:-1]
     right = 2.0 * x[..., -1:] - x[..., -2:-pad - 2:-1]
     return np.concatenate([left, x, right], axis=-1)
-
-
-_SPLINE_PAD = 24  # the prefilter's pole is sqrt(3) - 2: after 24 samples an edge effect is below 1e-13
-
-
-def bspline_coefficients(x: np.ndarray):
-    """(coefficients, pad) of the interpolating cubic B-spline of ``x`` along its last axis, after an odd
-    extension of ``pad`` samples at each end (so the spline continues linear trends past the ends)."""
-    from scipy.ndimage import spline_filter1d
-
-    pad = min(_SPLINE_PAD, x.shape[-1] - 1)
-    xp = odd_pad(x, pad)
-    if xp.shape[-1] < 4:
-        return xp, pad
-    return spline_filter1d(xp, order=3, axis=-1, mode="mirror"), pad
-
-
-def bspline_sample(coef: np.ndarray, pad: int, src: np.ndarray) -> np.ndarray:
-    """Values (..., K) of the spline with coefficients ``coef`` (..., N) at source positions ``src`` (K,)
-    in frames of the unpadded signal (0 .. n - 1)."""
-    n = coef.shape[-1]
-    if n < 4:  # 1 to 3 samples: linear interpolation of the samples themselves
-        if n == 1:
-            return np.repeat(coef, src.size, axis=-1)
-        s = np.clip(src + pad, 0, n - 1)
-        i = np.minimum(np.floor(s).astype(np.intp), n - 2)
-        u = s - i
-        return coef[..., i] * (1.0 - u) + coef[..., i + 1] * u
-    s = src + pad
-    i = np.clip(np.floor(s).astype(np.intp), 1, n - 3)
-    u = s - i
-    u2 = u * u
-    u3 = u2 * u
-    w0 = (1.0 - u) ** 3 / 6.0
-    w1 = (3.0 * u3 - 6.0 * u2 + 4.0) / 6.0
-    w2 = (-3.0 * u3 + 3.0 * u2 + 3.0 * u + 1.0) / 6.0
-    w3 = u3 / 6.0
-    out = np.take(coef, i - 1, axis=-1) * w0
-    out += np.take(coef, i, axis=-1) * w1
-    out += np.take(coef, i + 1, axis=-1) * w2
-    out += np.take(coef, i + 2, axis=-1) * w3
-    return out

@@ -59,20 +59,27 @@ def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust:
     pull it)."""
     f, n_joints = rot.shape[:2]
     joints = np.arange(n_joints) if joints is None else np.asarray(joints, dtype=np.intp)
-    out = rot.copy()
     if f < 2 or joints.size == 0:
-        return out
+        return rot.copy()
+    out = np.empty_like(rot)  # every column is written: filtered, or copied if unchanged
+    rest = np.setdiff1d(np.arange(n_joints), joints)
+    out[:, rest] = rot[:, rest]
     contiguous = np.array_equal(joints, np.arange(joints[0], joints[-1] + 1))
 
     def work(sl):
         js = joints[sl]
-        src = rot[:, js[0]:js[-1] + 1] if contiguous else rot[:, js]
-        x = K.continuous(np.ascontiguousarray(src.transpose(2, 1, 0)))  # (4, j, F)
+        cols = slice(js[0], js[-1] + 1) if contiguous else js
+        x = K.continuous(K.to_component_major(rot, cols))  # (4, j, F)
         moving = (x != x[..., :1]).any(axis=(0, 2))
         if not moving.all():
+            out[:, js[~moving]] = rot[:, js[~moving]]
             js, x = js[moving], x[:, moving]
         if js.size:
-            out[:, js] = _filter_quaternions(x, fn, mean_window, robust).transpose(2, 1, 0)
+            q = _filter_quaternions(x, fn, mean_window, robust)
+            if contiguous and js.size == js[-1] - js[0] + 1:
+                K.frames_first(out[:, js[0]:js[-1] + 1], q)
+            else:
+                out[:, js] = q.transpose(2, 1, 0)
 
     K.parallel_map(work, K.joint_chunks(joints.size, f))
     return out
@@ -104,10 +111,14 @@ def _filter_positions(motion: Motion, fn, joints: np.ndarray) -> np.ndarray:
 
     def work(sl):
         c = slice(cols[sl][0], cols[sl][-1] + 1) if dense else cols[sl]
-        x = np.ascontiguousarray(flat[:, c].T)  # (C, F)
+        src = flat[:, c]
+        x = K.frames_last(np.empty(src.shape[::-1]), src)  # (C, F)
         moving = (x != x[:, :1]).any(axis=-1)  # a constant channel stays exactly as it is
         if moving.all():
-            flat[:, c] = fn(x).T
+            if dense:
+                K.frames_first(flat[:, c], fn(x))
+            else:
+                flat[:, c] = fn(x).T
         elif moving.any():
             idx = cols[sl][moving]
             flat[:, idx] = fn(x[moving]).T

@@ -1,20 +1,23 @@
 """Sampling a motion between its frames: rotations by slerp or by a cubic, positions by a cubic.
 
-- ``slerp``: between the two neighbouring frames, along the shortest arc, constant angular speed.
-- ``cubic``: the interpolating cubic B-spline (C2) of the hemisphere-continuous quaternion components,
-  renormalised; positions always use the same spline. Both pass exactly through the frames; past the ends a
-  point reflection continues linear trends (no bending towards the last value).
+- ``cubic``: the interpolating cubic B-spline (C2, through every frame) of the hemisphere-continuous
+  quaternion components, renormalised; positions use the same spline. Past the ends the motion is continued
+  by point reflection (``2 x[0] - x[k]``), so trends do not bend towards the last value.
+- ``slerp``: between the two neighbouring frames along the shortest arc, at constant angular speed.
+
+The spline's coefficients come from one tridiagonal solve over all channels at once (``solveh_banded``),
+and sampling is one sparse matrix (4 weights per output frame, shared by every channel) applied to them as
+they are laid out, (F, J * 4) and (F, P * 3): no loops over frames.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mocap.edit import _kernels as K
 from mocap.errors import UsageError
 from mocap.motion import Motion
 
-__all__ = ["METHODS", "sample", "sample_rotations", "sample_positions"]
+__all__ = ["METHODS", "sample", "sample_rotations", "sample_positions", "spline_coefficients", "cubic_matrix"]
 
 METHODS = ("cubic", "slerp")
 
@@ -25,42 +28,128 @@ def check_method(method: str) -> str:
     return method
 
 
-def sample_rotations(rot: np.ndarray, src: np.ndarray, method: str = "cubic") -> np.ndarray:
+def _cells(src: np.ndarray, n: int):
+    """(i, u): the interval i (0 .. n - 2) and fraction u of each source position (clipped to the frames)."""
+    s = np.clip(np.asarray(src, dtype=np.float64), 0.0, n - 1)
+    i = np.minimum(np.floor(s).astype(np.intp), n - 2)
+    return i, s - i
+
+
+_PAD = 24  # reflected frames at each end: the spline's end effects decay as 0.268^k, below 1e-13 here
+
+
+def _copy_rows(dst: np.ndarray, src: np.ndarray, block: int = 512) -> np.ndarray:
+    """``dst[:] = src`` in blocks of rows: between row-major and column-major layouts this is several
+    times faster than one strided copy."""
+    for r in range(0, src.shape[0], block):
+        dst[r:r + block] = src[r:r + block]
+    return dst
+
+
+def spline_coefficients(x: np.ndarray):
+    """(coefficients (F + 2 pad, C), pad) of the interpolating cubic B-spline of frames x (F, C)."""
+    from scipy.linalg import solveh_banded
+
+    f, c = x.shape
+    pad = min(_PAD, f - 1)
+    n = f + 2 * pad
+    xp = np.empty((n, c), order="F")  # LAPACK's layout: the solve then works in place
+    _copy_rows(xp[pad:pad + f], x)
+    if pad:
+        xp[:pad] = 2.0 * x[:1] - x[pad:0:-1]
+        xp[pad + f:] = 2.0 * x[-1:] - x[-2:-pad - 2:-1]
+    band = np.empty((2, n))
+    band[0] = 1.0 / 6.0
+    band[1] = 4.0 / 6.0
+    coef = solveh_banded(band, xp, check_finite=False, overwrite_b=True)
+    return _copy_rows(np.empty((n, c)), coef), pad  # sampling wants the frames' rows contiguous
+
+
+def cubic_matrix(src: np.ndarray, n: int):
+    """(K, n + 2 pad) sparse matrix of cubic B-spline weights: ``W @ coef`` samples the spline of n frames
+    at ``src`` (K,) from its coefficients (``spline_coefficients``)."""
+    from scipy.sparse import csr_matrix
+
+    pad = min(_PAD, n - 1)
+    s = np.clip(np.asarray(src, dtype=np.float64), 0.0, n - 1) + pad
+    m = n + 2 * pad
+    i = np.clip(np.floor(s).astype(np.intp), 1, m - 3)
+    u = s - i
+    u2, u3 = u * u, u * u * u
+    w = np.stack([(1.0 - u) ** 3, 3 * u3 - 6 * u2 + 4, -3 * u3 + 3 * u2 + 3 * u + 1, u3], axis=1) / 6.0
+    cols = i[:, None] + np.arange(-1, 3)
+    k = s.size
+    return csr_matrix((w.reshape(-1), cols.reshape(-1), np.arange(0, 4 * k + 1, 4)), shape=(k, m))
+
+
+def _cubic(x: np.ndarray, src: np.ndarray, matrix=None) -> np.ndarray:
+    """(K, C) cubic spline of frames x (F, C >= 1) at ``src``."""
+    f = x.shape[0]
+    if f < 3:  # one or two frames: linear
+        i, u = _cells(src, f)
+        return x[i] * (1.0 - u)[:, None] + x[i + 1] * u[:, None] if f == 2 else np.repeat(x, src.size, 0)
+    coef, _ = spline_coefficients(x)
+    w = cubic_matrix(src, f) if matrix is None else matrix
+    return w @ coef
+
+
+def _continuous(rot: np.ndarray) -> np.ndarray:
+    """(F, J, 4) with signs flipped so consecutive frames of each joint have non-negative dot products."""
+    if rot.shape[0] < 2:
+        return rot
+    dots = np.einsum("fjc,fjc->fj", rot[1:], rot[:-1])
+    if not (dots < 0).any():
+        return rot
+    flips = np.cumsum(dots < 0, axis=0, dtype=np.int32) & 1
+    sign = np.concatenate([np.ones((1, rot.shape[1])), 1.0 - 2.0 * flips], axis=0)
+    return rot * sign[..., None]
+
+
+def _normalized(q: np.ndarray) -> np.ndarray:
+    n = np.sqrt(np.einsum("...c,...c->...", q, q))
+    q /= n[..., None]
+    return q
+
+
+def sample_rotations(rot: np.ndarray, src: np.ndarray, method: str = "cubic", matrix=None) -> np.ndarray:
     """(K, J, 4) unit quaternions at fractional frames ``src`` (K,) of rotations (F, J, 4)."""
     check_method(method)
     f, j = rot.shape[:2]
-    src = np.clip(np.asarray(src, dtype=np.float64), 0.0, max(f - 1, 0))
+    src = np.asarray(src, dtype=np.float64)
     if f == 1:
         return np.repeat(rot, src.size, axis=0)
-    out = np.empty((src.size, j, 4))
-    i = np.minimum(np.floor(src).astype(np.intp), f - 2)
-    u = src - i
-    for js in K.joint_chunks(j, max(f, src.size)):
-        x = K.continuous(K.to_component_major(rot, js))
-        if method == "slerp":
-            y = K.slerp(x[..., i], x[..., i + 1], u)
-        else:
-            coef, pad = K.bspline_coefficients(x)
-            y = K.normalize(K.bspline_sample(coef, pad, src))
-        out[:, js] = y.transpose(2, 1, 0)
-    return out
+    q = _continuous(rot)
+    if method == "cubic":
+        return _normalized(_cubic(q.reshape(f, -1), src, matrix).reshape(src.size, j, 4))
+    i, u = _cells(src, f)
+    d = q[1:] - q[:-1]
+    s = q[1:] + q[:-1]
+    omega = 2.0 * np.arctan2(np.sqrt(np.einsum("fjc,fjc->fj", d, d)), np.sqrt(np.einsum("fjc,fjc->fj", s, s)))
+    om = omega[i]  # (K, J)
+    small = om < 1e-6
+    sin_o = np.sin(np.where(small, 1.0, om))
+    uu = u[:, None]
+    a = np.where(small, 1.0 - uu, np.sin((1.0 - uu) * om) / sin_o)
+    b = np.where(small, uu, np.sin(uu * om) / sin_o)
+    out = q[i] * a[..., None]
+    out += q[i + 1] * b[..., None]
+    return _normalized(out)
 
 
-def sample_positions(pos: np.ndarray, src: np.ndarray) -> np.ndarray:
-    """(K, P, 3) positions at fractional frames ``src`` (K,) of positions (F, P, 3), by the cubic spline."""
+def sample_positions(pos: np.ndarray, src: np.ndarray, matrix=None) -> np.ndarray:
+    """(K, P, 3) positions at fractional frames ``src`` (K,) of positions (F, P, 3), by the cubic."""
     f, p = pos.shape[:2]
-    src = np.clip(np.asarray(src, dtype=np.float64), 0.0, max(f - 1, 0))
+    src = np.asarray(src, dtype=np.float64)
     if f == 1 or p == 0:
         return np.repeat(pos[:1], src.size, axis=0) if f else np.zeros((src.size, p, 3))
-    x = np.ascontiguousarray(pos.reshape(f, p * 3).T)
-    coef, pad = K.bspline_coefficients(x)
-    return np.ascontiguousarray(K.bspline_sample(coef, pad, src).T).reshape(src.size, p, 3)
+    return _cubic(pos.reshape(f, -1), src, matrix).reshape(src.size, p, 3)
 
 
 def sample(motion: Motion, src, frame_time: float | None = None, method: str = "cubic") -> Motion:
     """The motion sampled at fractional source frames ``src`` (K,), as a K-frame motion with ``frame_time``
     (default: the motion's)."""
     src = np.asarray(src, dtype=np.float64)
-    return Motion(motion.skeleton, sample_rotations(motion.rotations, src, method),
-                  sample_positions(motion.positions, src),
+    w = cubic_matrix(src, motion.n_frames) if motion.n_frames > 2 else None
+    return Motion(motion.skeleton, sample_rotations(motion.rotations, src, method, w),
+                  sample_positions(motion.positions, src, w),
                   motion.frame_time if frame_time is None else frame_time)

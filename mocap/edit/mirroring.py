@@ -168,6 +168,22 @@ def _quat_map(n_left: np.ndarray, n_right: np.ndarray) -> np.ndarray:
     return right @ conj
 
 
+def _apply_maps(x: np.ndarray, maps: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """out[:, k] = maps[order[k]] @ x[:, order[k]] for x (F, N, D) and per-column maps (N, D, D); columns
+    whose map is a signed identity are a sign flip, the others four (three) broadcast multiply-adds."""
+    xs = x[:, order]
+    m = maps[order]
+    d = x.shape[-1]
+    diagonal = np.all(m * (1 - np.eye(d)) == 0, axis=(1, 2))
+    if diagonal.all():
+        xs *= np.einsum("nkk->nk", m)
+        return xs
+    out = xs[..., :1] * m[:, :, 0]
+    for k in range(1, d):
+        out += xs[..., k:k + 1] * m[:, :, k]
+    return out
+
+
 def mirror(motion: Motion, normal=None, pivot=None, pairs=()) -> Motion:
     """The take reflected in the vertical plane through ``pivot`` (default: the origin) with horizontal
     ``normal`` (default: x), left and right joints exchanged (see the module docstring)."""
@@ -185,12 +201,20 @@ def mirror(motion: Motion, normal=None, pivot=None, pairs=()) -> Motion:
     normals = mirror_normals(sk, sigma, n_w)
     par = sk.parents
     left = np.where((par < 0)[:, None], n_w, normals[np.maximum(par, 0)])
-    qmap = _quat_map(left, normals)  # (J, 4, 4)
-    rot = np.einsum("jlk,fjk->fjl", qmap, motion.rotations, optimize=True)[:, sigma]
-    lp = motion.local_positions()  # (F, J, 3)
-    pm = _reflection(left)  # (J, 3, 3)
-    loc = np.einsum("jlk,fjk->fjl", pm, lp, optimize=True)
-    roots = sk.roots
-    loc[:, roots] += c - _reflection(n_w) @ c
-    loc = loc[:, sigma]
-    return motion.replace(rotations=rot, positions=np.ascontiguousarray(loc[:, sk.position_joints]))
+    rot = _apply_maps(motion.rotations, _quat_map(left, normals), sigma)
+    # positions: S_parent p (M (p - c) + c for roots), moved to the partner
+    pj = sk.position_joints
+    slot = np.full(sk.n_joints, -1)
+    slot[pj] = np.arange(pj.size)
+    if np.all(slot[sigma[pj]] >= 0):  # partners of joints with position channels have them too
+        src = slot[sigma[pj]]  # output slot k takes the mirrored channels of slot src[k]
+        pos = _apply_maps(motion.positions, _reflection(left[pj]), src)
+        shift = c - _reflection(n_w) @ c
+        roots = np.flatnonzero(par[pj] < 0)
+        if np.any(shift) and roots.size:
+            pos[:, roots] += shift
+    else:
+        loc = _apply_maps(motion.local_positions(), _reflection(left), sigma)
+        loc[:, sk.roots] += c - _reflection(n_w) @ c
+        pos = np.ascontiguousarray(loc[:, pj])
+    return motion.replace(rotations=rot, positions=pos)

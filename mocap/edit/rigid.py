@@ -21,7 +21,8 @@ from mocap.kinematics import forward_kinematics
 from mocap.motion import Motion
 from mocap.rotations import quat_apply, quat_conj, quat_from_axis_angle, quat_identity, quat_mul
 
-__all__ = ["up_axis", "reference_joint", "ground_pose", "ground_alignment", "apply_rigid", "position_slot"]
+__all__ = ["up_axis", "reference_joint", "ground_pose", "ground_alignment", "apply_rigid", "rigid_columns",
+           "is_identity", "position_slot"]
 
 _STATIC_TOL = 1e-9
 
@@ -90,32 +91,49 @@ def ground_alignment(a: Motion, frame_a: int, b: Motion, frame_b: int, ref: int 
     return q, pa - quat_apply(q, pb)
 
 
-def apply_rigid(motion: Motion, q, t, ref: int | None = None) -> Motion:
-    """The take moved by the world transform ``x -> R(q) x + t`` (q (4,) unit quaternion, t (3,) in the
-    motion's units). Raises MocapError if a joint that must move has no position channels."""
+def rigid_columns(motion: Motion, q, t, ref: int | None = None):
+    """The columns that the world transform ``x -> R(q) x + t`` changes: (joints, rotations (F, T, 4),
+    position slots, positions (F, S, 3)); see `apply_rigid`."""
     q = np.asarray(q, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
-    if np.array_equal(q, quat_identity()) and not np.any(t):
-        return motion
     sk = motion.skeleton
     ref = reference_joint(motion) if ref is None else ref
     targets = [ref] + [int(r) for r in sk.roots[1:]]
-    rot = motion.rotations.copy()
-    pos = motion.positions.copy()
     wr, wp = _world(motion, 0) if any(sk.parents[j] >= 0 for j in targets) else (None, None)
+    rots, slots, poss = [], [], []
     for j in targets:
         par = sk.parents[j]
         g_q = quat_identity() if par < 0 else wr[par]
         g_p = np.zeros(3) if par < 0 else wp[par]
         g_inv = quat_conj(g_q)
-        rot[:, j] = quat_mul(quat_mul(g_inv, quat_mul(q, g_q)), rot[:, j])
+        rots.append(quat_mul(quat_mul(g_inv, quat_mul(q, g_q)), motion.rotations[:, j]))
         k = position_slot(motion, j)
         if k is not None:
-            world = g_p + quat_apply(g_q, pos[:, k])
-            pos[:, k] = quat_apply(g_inv, quat_apply(q, world) + t - g_p)
+            world = g_p + quat_apply(g_q, motion.positions[:, k])
+            slots.append(k)
+            poss.append(quat_apply(g_inv, quat_apply(q, world) + t - g_p))
         else:
             here = g_p + quat_apply(g_q, sk.offsets[j])
             if np.abs(quat_apply(q, here) + t - here).max() > 1e-9:
                 raise MocapError(f"joint {sk.names[j]!r} carries the take's placement but has no position "
                                  "channels, so the take cannot be moved or turned")
+    f = motion.n_frames
+    return (targets, np.stack(rots, axis=1), slots,
+            np.stack(poss, axis=1) if poss else np.zeros((f, 0, 3)))
+
+
+def is_identity(q, t) -> bool:
+    return bool(np.array_equal(np.asarray(q, dtype=np.float64), quat_identity()) and not np.any(t))
+
+
+def apply_rigid(motion: Motion, q, t, ref: int | None = None) -> Motion:
+    """The take moved by the world transform ``x -> R(q) x + t`` (q (4,) unit quaternion, t (3,) in the
+    motion's units). Raises MocapError if a joint that must move has no position channels."""
+    if is_identity(q, t):
+        return motion
+    joints, rot_cols, slots, pos_cols = rigid_columns(motion, q, t, ref)
+    rot = motion.rotations.copy()
+    pos = motion.positions.copy()
+    rot[:, joints] = rot_cols
+    pos[:, slots] = pos_cols
     return motion.replace(rotations=rot, positions=pos)

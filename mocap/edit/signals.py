@@ -100,26 +100,71 @@ def gaussian(x: np.ndarray, sigma: float) -> np.ndarray:
     return y[..., pad:pad + n] if pad > 0 else y
 
 
+def _median3(a, b, c, buf):
+    lo, hi = buf[0], buf[1]
+    np.minimum(a, b, out=lo)
+    np.maximum(a, b, out=hi)
+    np.minimum(hi, c, out=hi)
+    return np.maximum(lo, hi, out=lo)
+
+
+def _median5(a, b, c, d, e, buf):
+    """Median of five arrays with 10 min / max operations (Devillard's opt_med5, the unused halves of its
+    compare-exchanges dropped)."""
+    p0, p1, p3, p4, p2 = buf[0], buf[1], buf[2], buf[3], buf[4]
+    np.minimum(a, b, out=p0)
+    np.maximum(a, b, out=p1)
+    np.minimum(d, e, out=p3)
+    np.maximum(d, e, out=p4)
+    np.maximum(p0, p3, out=p3)
+    np.minimum(p1, p4, out=p1)
+    np.maximum(p1, c, out=p2)
+    np.minimum(p1, c, out=p1)
+    np.minimum(p2, p3, out=p2)
+    return np.maximum(p1, p2, out=p1)
+
+
+def _median_sorted(vals, buf):
+    """Median of an odd number of arrays by odd-even transposition sort (modifies ``vals``' arrays)."""
+    w = len(vals)
+    vals = [v.copy() for v in vals]
+    lo = buf[0]
+    for r in range(w):
+        for i in range(r % 2, w - 1, 2):
+            a, b = vals[i], vals[i + 1]
+            np.minimum(a, b, out=lo)
+            np.maximum(a, b, out=b)
+            vals[i], lo = lo, a
+    return vals[w // 2]
+
+
 def _window_median(flat: np.ndarray, w: int, centre: np.ndarray | None = None) -> np.ndarray:
-    """For each start i, the median of ``flat[i:i + w]`` (or of ``|flat[i + k] - centre[i]|``): a sorting
-    network over cache-sized pieces (w odd, small)."""
+    """For each start i, the median of ``flat[i:i + w]`` (or of ``|flat[i + k] - centre[i]|``), over
+    cache-sized pieces (w odd, small: selection networks for 3 and 5, a sorting network above)."""
     m = flat.size - w + 1
     out = np.empty(m)
     piece = 16384
+    buf = np.empty((5, piece))
+    dev = np.empty((w, piece)) if centre is not None else None
     for s in range(0, m, piece):
         e = min(m, s + piece)
+        n = e - s
         if centre is None:
-            vals = [flat[s + k:e + k].copy() for k in range(w)]
+            vals = [flat[s + k:e + k] for k in range(w)]
         else:
-            vals = [np.abs(flat[s + k:e + k] - centre[s:e]) for k in range(w)]
-        lo = np.empty(e - s)
-        for r in range(w):
-            for i in range(r % 2, w - 1, 2):
-                a, b = vals[i], vals[i + 1]
-                np.minimum(a, b, out=lo)
-                np.maximum(a, b, out=b)
-                vals[i], lo = lo, a
-        out[s:e] = vals[w // 2]
+            vals = []
+            for k in range(w):
+                d = dev[k, :n]
+                np.subtract(flat[s + k:e + k], centre[s:e], out=d)
+                np.abs(d, out=d)
+                vals.append(d)
+        b = buf[:, :n]
+        if w == 3:
+            out[s:e] = _median3(*vals, b)
+        elif w == 5:
+            out[s:e] = _median5(*vals, b)
+        else:
+            out[s:e] = _median_sorted(vals, b)
     return out
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from mocap.edit.blend import crossfade, ease_weights, joint_speeds, seam_weights
 from mocap.edit.compat import in_skeleton_of
-from mocap.edit.rigid import apply_rigid, ground_alignment, reference_joint
+from mocap.edit.rigid import apply_rigid, ground_alignment, is_identity, reference_joint, rigid_columns
 from mocap.edit.times import check_frame, check_range
 from mocap.errors import UsageError
 from mocap.motion import Motion
@@ -37,19 +37,36 @@ def _check_blend(blend, n_a: int, n_b: int) -> int:
     return int(blend)
 
 
+def _frames(motion: Motion, a: int, b: int | None = None) -> Motion:
+    """Frames a..b (inclusive) as views (internal: for functions that do not write into them)."""
+    b = motion.n_frames - 1 if b is None else b
+    return motion.replace(rotations=motion.rotations[a:b + 1], positions=motion.positions[a:b + 1])
+
+
 def _join(a: Motion, b: Motion, blend: int, align: bool, what: str) -> Motion:
     b = in_skeleton_of(a, b, what)
     n = _check_blend(blend, a.n_frames, b.n_frames)
+    k = a.n_frames - 1 - n
+    moved = None
     if align:
         ref = reference_joint(a, b)
         q, t = ground_alignment(a, a.n_frames - 1, b, n, ref)
-        b = apply_rigid(b, q, t, ref)
-    k = a.n_frames - 1 - n
+        if not is_identity(q, t):
+            moved = rigid_columns(b, q, t, ref)  # only the placement columns change
+    wb_rot, wb_pos = b.rotations[:n + 1], b.positions[:n + 1]
+    if moved is not None:
+        joints, rot_cols, slots, pos_cols = moved
+        wb_rot, wb_pos = wb_rot.copy(), wb_pos.copy()
+        wb_rot[:, joints] = rot_cols[:n + 1]
+        wb_pos[:, slots] = pos_cols[:n + 1]
     wa = (a.rotations[k:], a.positions[k:])
-    wb = (b.rotations[:n + 1], b.positions[:n + 1])
-    rot_w, pos_w = crossfade(*wa, *wb, _weights(a, wa, wb, [(a, slice(-1, None)), (b, slice(0, 1))], n))
+    rot_w, pos_w = crossfade(*wa, wb_rot, wb_pos,
+                             _weights(a, wa, (wb_rot, wb_pos), [(a, slice(-1, None)), (b, slice(0, 1))], n))
     rot = np.concatenate([a.rotations[:k], rot_w, b.rotations[n + 1:]])
     pos = np.concatenate([a.positions[:k], pos_w, b.positions[n + 1:]])
+    if moved is not None:
+        rot[a.n_frames:, joints] = rot_cols[n + 1:]
+        pos[a.n_frames:, slots] = pos_cols[n + 1:]
     return a.replace(rotations=rot, positions=pos)
 
 
@@ -102,13 +119,14 @@ def paste(motion: Motion, clip: Motion, at: int | None = None, replace: tuple[in
         a = b = check_frame(at, n, ft, "--at")
     else:
         a, b = check_range(replace[0], replace[1], n, ft, ("--replace (start)", "--replace (end)"))
-    return concat(cut(motion, 0, a), clip, cut(motion, b), blend=blend, align=align)
+    return concat(_frames(motion, 0, a), clip, _frames(motion, b), blend=blend, align=align)
 
 
 def copy(motion: Motion, start: int = 0, end: int | None = None, at: int | None = None,
          replace: tuple[int, int] | None = None, blend: int = 0, align: bool = True) -> Motion:
     """Frames ``start`` to ``end`` of the motion pasted into itself at ``at`` or over ``replace``."""
-    return paste(motion, cut(motion, start, end), at=at, replace=replace, blend=blend, align=align)
+    a, b = check_range(start, end, motion.n_frames, motion.frame_time)
+    return paste(motion, _frames(motion, a, b), at=at, replace=replace, blend=blend, align=align)
 
 
 def loop(motion: Motion, blend: int | None = None) -> Motion:
@@ -128,7 +146,7 @@ def loop(motion: Motion, blend: int | None = None) -> Motion:
     p = f - 1 - n
     ref = reference_joint(motion)
     q, t = ground_alignment(motion, n, motion, f - 1, ref)
-    tail = apply_rigid(cut(motion, p), q, t, ref)
+    tail = apply_rigid(_frames(motion, p), q, t, ref)
     wa = (tail.rotations, tail.positions)
     wb = (motion.rotations[:n + 1], motion.positions[:n + 1])
     rot_w, pos_w = crossfade(*wa, *wb, _weights(motion, wa, wb, [(motion, slice(-1, None)),

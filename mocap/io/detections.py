@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -29,13 +30,14 @@ _EXPECTED = "expected frame,camera,x,y[,label][,confidence]"
 _DTYPES = {"frame": "i8", "x": "f8", "y": "f8", "confidence": "f8"}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _HASH_MUL = np.uint64(1000003)
+_MAX_LINE = 1024
 
 
 # ---------------------------------------------------------------------------------------------- reading
 
 
 def _unique_strings(col: np.ndarray):
-    """(unique values sorted, inverse index) of a fixed-width bytes array, fast: hash its 8-byte words,
+    """(unique values sorted, inverse index) of a fixed-width string array, fast: hash its 8-byte words,
     unique the hashes, verify; falls back to ``np.unique`` on a hash collision."""
     n = col.shape[0]
     width = col.dtype.itemsize
@@ -97,13 +99,18 @@ def _check(path, text, ok: np.ndarray, message: str):
         raise FormatError(path, message, None if text is None else int(_data_line_numbers(text)[bad[0]]))
 
 
-def _names_to_index(path, text, col, given, what: str, allow_empty: bool):
-    """Map a bytes column to indices into ``given`` names (or into its sorted unique names); -1 for empty
-    where allowed."""
+def _latin1_to_utf8(s: str) -> str:
+    return s.encode("latin-1").decode("utf-8")
+
+
+def _names_to_index(path, text, col, given, what: str, allow_empty: bool, decode=_latin1_to_utf8):
+    """Map a string column to indices into ``given`` names (or into its sorted unique names); -1 for empty
+    where allowed. CSV columns are read as latin-1 (one character per byte) and ``decode``d to UTF-8 only
+    for the few unique names."""
     col = np.strings.strip(col)
     uniq, inv = _unique_strings(col)
     try:
-        names = [u.decode("utf-8") for u in uniq.tolist()]
+        names = [decode(u) for u in uniq.tolist()]
     except UnicodeDecodeError:
         raise FormatError(path, f"{what} names are not UTF-8") from None
     empty = [i for i, n in enumerate(names) if n == ""]
@@ -137,12 +144,18 @@ def _read_csv(path: str, data: bytes, camera_names, label_names) -> Detections:
             what = "repeated" if columns.count(c) > 1 else "unknown"
             raise FormatError(path, f"header: {what} column {c!r} ({_EXPECTED})", 1)
     u = np.frombuffer(data, np.uint8)
-    nl = np.flatnonzero(u == 10)
-    width = int(np.diff(np.concatenate([[-1], nl, [u.size]])).max()) + 1
-    dtype = [(c, _DTYPES.get(c, f"S{width}")) for c in columns]
+    lengths = np.diff(np.concatenate([[-1], np.flatnonzero(u == 10), [u.size]])) - 1
+    longest = int(lengths.argmax())
+    if lengths[longest] > _MAX_LINE:  # also bounds the fixed-width name columns
+        raise FormatError(path, f"line of {lengths[longest]} characters (at most {_MAX_LINE} expected)",
+                          longest + 1)
+    width = int(lengths.max()) + 1
+    dtype = [(c, _DTYPES.get(c, f"U{width}")) for c in columns]
     try:
-        arr = np.loadtxt(io.BytesIO(data), delimiter=",", skiprows=1, dtype=dtype, quotechar='"',
-                         comments=None, encoding="utf-8", ndmin=1)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+            arr = np.loadtxt(io.BytesIO(data), delimiter=",", skiprows=1, dtype=dtype, quotechar='"',
+                             comments=None, encoding="latin-1", ndmin=1)
     except ValueError as e:
         _diagnose(path, data, columns, str(e))
     _check(path, data, arr["frame"] >= 0, "frame: expected a whole number >= 0")
@@ -176,8 +189,8 @@ def _read_npz(path: str, camera_names, label_names) -> Detections:
     def names(key, given, what, allow_empty):
         col = d[key]
         if col.dtype.kind in "US":
-            col = np.char.encode(col, "utf-8") if col.dtype.kind == "U" else col
-            return _names_to_index(path, None, col, given, what, allow_empty)
+            decode = str if col.dtype.kind == "U" else (lambda b: b.decode("utf-8"))
+            return _names_to_index(path, None, col, given, what, allow_empty, decode)
         if col.dtype.kind not in "iu":
             raise FormatError(path, f"array {key!r}: expected names or integer indices, found {col.dtype}")
         table = d.get(f"{key}_names")

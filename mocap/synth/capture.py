@@ -280,10 +280,10 @@ def simulate_capture(rig: CameraRig, marker_world, capsules=None, noise_px: floa
         # one blob per cluster, at its id
         is_rep = val & (lab == np.arange(M))
         bi, mi = np.nonzero(is_rep)
-        xy = swuv[bi, mi] / sw[bi, mi, None]
+        nmerged = size[bi, mi]
+        xy = np.where((nmerged > 1)[:, None], swuv[bi, mi] / sw[bi, mi, None], uv[bi, mi])  # singles: exact
         fr = sl.start + bi // C
         cam = bi % C
-        nmerged = size[bi, mi]
         counts["merged"] += int(nmerged[nmerged > 1].sum())
         counts["blobs"] += bi.size
         keep = drop_u[fr, cam, mi] >= dropout

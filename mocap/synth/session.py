@@ -28,7 +28,7 @@ from mocap.errors import MocapError, UsageError
 
 __all__ = ["SynthOptions", "make_session", "DEFAULT_BOARD"]
 
-DEFAULT_BOARD = "charuco:9x6:0.1:0.075:DICT_4X4_50"
+DEFAULT_BOARD = "charuco:7x5:0.16:0.12:DICT_4X4_50"
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,8 @@ class SynthOptions:
         if not 0 <= self.noise_px <= 10:
             raise UsageError(f"--noise-px must be between 0 and 10 pixels, not {self.noise_px}")
         if not 0 <= self.ghost_rate <= 100:
-            raise UsageError(f"--ghost-rate must be between 0 and 100 per camera per frame, not {self.ghost_rate}")
+            raise UsageError(f"--ghost-rate must be between 0 and 100 per camera per frame, "
+                             f"not {self.ghost_rate}")
         if not 0 <= self.dropout < 1:
             raise UsageError(f"--dropout must be a probability in [0, 1), not {self.dropout}")
         if not 1 <= self.calib_poses <= 1000:
@@ -288,7 +289,8 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
                     "fps": float(motion.fps), "frames": motion.n_frames, "units": "m", "up": "z",
                     "motion": source, "cameras": list(rig.names), "resolution": list(opt.resolution)},
         "calibration": {"board": board.spec, "images": "calibration/images", "floor": "calibration/floor",
-                        "wand": "calibration/wand.csv", "wand_spacing": [float(x) for x in DEFAULT_WAND_SPACING],
+                        "wand": "calibration/wand.csv",
+                        "wand_spacing": [float(x) for x in DEFAULT_WAND_SPACING],
                         "wand_fps": float(motion.fps)},
         "capture": {"detections": "capture/detections.csv", "labelled": opt.labelled,
                     "noise_px": opt.noise_px, "ghost_rate": opt.ghost_rate, "dropout": opt.dropout,
