@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from mocap.calibrate.boards import parse_board
+from mocap.camera_model import distort
 from mocap.cameras import CameraRig
 from mocap.synth.board_render import (
     BACK,
     BACKGROUND,
     camera_rays,
-    distort_normalized,
     fov_radius,
     project_world,
     render_board_view,
@@ -81,7 +81,7 @@ def test_undistort_inverts_opencv_projection():
     back, ok = undistort_pixels(uv.reshape(-1, 2), K, dist)
     assert ok.all()
     assert np.abs(back - xy).max() * 1400 < 1e-6
-    pixels = distort_normalized(xy, dist) @ K[:2, :2].T + K[:2, 2]
+    pixels = distort(dist, xy) @ K[:2, :2].T + K[:2, 2]
     np.testing.assert_allclose(pixels, uv.reshape(-1, 2), atol=1e-9)
 
 

@@ -73,14 +73,15 @@ def _fail(u: np.ndarray, start: int, end: int, reason: str):
     raise NumberSyntaxError(start, bytes(u[start:end]), reason)
 
 
-def _parse_chunk_general(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
-    """Digit-by-digit path: any token length (used where the word path does not apply)."""
+def _tokens(u_all: np.ndarray, base: int, stop: int):
+    """(bytes, non-space mask, token starts, token ends) of u_all[base:stop], or None without tokens;
+    control bytes other than \\t \\n \\v \\f \\r are an error."""
     u = u_all[base:stop]
     n = u.size
     if n == 0:
-        return np.zeros(0)
+        return None
     nonsep = u > 32
-    # Control bytes other than \t \n \v \f \r (two byte compares instead of a table look-up).
+    # Two byte compares instead of a table look-up.
     if (u < 9).any() or ((u - np.uint8(14)) < 18).any():
         bad = np.flatnonzero((u < 9) | ((u - np.uint8(14)) < 18))
         p = int(bad[0])
@@ -90,9 +91,18 @@ def _parse_chunk_general(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
         edges = np.concatenate(([0], edges))
     if nonsep[-1]:
         edges = np.concatenate((edges, [n]))
-    starts, ends = edges[0::2], edges[1::2]
-    if starts.size == 0:
+    if edges.size == 0:
+        return None
+    return u, nonsep, edges[0::2], edges[1::2]
+
+
+def _parse_chunk_general(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
+    """Digit-by-digit path: any token length (used where the word path does not apply)."""
+    tok = _tokens(u_all, base, stop)
+    if tok is None:
         return np.zeros(0)
+    u, nonsep, starts, ends = tok
+    n = u.size
 
     d = u - np.uint8(48)
     isdig = d < 10
@@ -214,23 +224,11 @@ def _eight_digits(w: np.ndarray) -> np.ndarray:
 
 
 def _parse_chunk(u_all: np.ndarray, base: int, stop: int) -> np.ndarray:
-    u = u_all[base:stop]
+    tok = _tokens(u_all, base, stop)
+    if tok is None:
+        return np.zeros(0)
+    u, nonsep, starts, ends = tok
     n = u.size
-    if n == 0:
-        return np.zeros(0)
-    nonsep = u > 32
-    if (u < 9).any() or ((u - np.uint8(14)) < 18).any():
-        bad = np.flatnonzero((u < 9) | ((u - np.uint8(14)) < 18))
-        p = int(bad[0])
-        _fail(u_all, base + p, base + p + 1, "control character")
-    edges = np.flatnonzero(nonsep[1:] != nonsep[:-1]) + 1
-    if nonsep[0]:
-        edges = np.concatenate(([0], edges))
-    if nonsep[-1]:
-        edges = np.concatenate((edges, [n]))
-    starts, ends = edges[0::2], edges[1::2]
-    if starts.size == 0:
-        return np.zeros(0)
     length = ends - starts
     if length.max() > 16:
         return _parse_chunk_general(u_all, base, stop)

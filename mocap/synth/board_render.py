@@ -23,9 +23,10 @@ import cv2
 import numpy as np
 
 from mocap.calibrate.boards import BoardSpec
+from mocap.camera_model import distort, project_points
 from mocap.cameras import CameraRig
 
-__all__ = ["render_board_view", "board_texture", "visible_corners", "undistort_pixels", "distort_normalized",
+__all__ = ["render_board_view", "board_texture", "visible_corners", "undistort_pixels",
            "camera_rays", "project_world", "fov_radius", "board_to_camera"]
 
 TEXELS_PER_SQUARE = 256
@@ -47,17 +48,6 @@ def _rect_outline(x0: float, y0: float, x1: float, y1: float, n: int) -> np.ndar
     dx, dy = t * (x1 - x0), t * (y1 - y0)
     return np.concatenate([np.stack([x0 + dx, y0 * one], 1), np.stack([x1 * one, y0 + dy], 1),
                            np.stack([x1 - dx, y1 * one], 1), np.stack([x0 * one, y1 - dy], 1)])
-
-
-def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """(N, 2) undistorted normalized coordinates -> (N, 2) distorted ones, OpenCV (k1, k2, p1, p2, k3)."""
-    k1, k2, p1, p2, k3 = (float(v) for v in dist)
-    x, y = xy[:, 0], xy[:, 1]
-    r2 = x * x + y * y
-    rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([xd, yd], axis=1)
 
 
 def undistort_pixels(px: np.ndarray, K: np.ndarray, dist: np.ndarray, tol_px: float = 1e-6):
@@ -87,7 +77,7 @@ def undistort_pixels(px: np.ndarray, K: np.ndarray, dist: np.ndarray, tol_px: fl
         det = a * d - b * b
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = xy - np.stack([(d * ex - b * ey) / det, (a * ey - b * ex) / det], axis=1)
-    err = (distort_normalized(xy, dist) - target) * [fx, fy]
+    err = (distort(dist, xy) - target) * [fx, fy]
     with np.errstate(invalid="ignore"):
         valid = np.all(np.isfinite(xy), axis=1) & (np.hypot(err[:, 0], err[:, 1]) < tol_px) & (det > 0)
     xy[~valid] = np.nan
@@ -161,7 +151,7 @@ def project_world(rig: CameraRig, c: int, X: np.ndarray):
     camera and within its field of view; not checked: inside the image rectangle)."""
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
     Xc = X @ rig.R[c].T + rig.tvec[c]
-    uv, _ = cv2.projectPoints(X.reshape(-1, 1, 3), rig.rvec[c], rig.tvec[c], rig.K[c], rig.dist[c])
+    uv = project_points(rig, X, camera=c)
     z = Xc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.hypot(Xc[:, 0], Xc[:, 1]) / z
