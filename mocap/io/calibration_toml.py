@@ -16,7 +16,7 @@
 
 One table per camera, in file order: ``size`` (width, height) px, ``matrix`` K, ``distortions`` (k1 k2 p1 p2
 [k3]), ``rotation`` the world-to-camera Rodrigues vector, ``translation`` t (x_cam = R X + t). See
-docs/synth-capture.md for what the reader accepts and checks.
+docs/formats.md (Calibration TOML) for what the reader accepts and checks.
 """
 
 from __future__ import annotations
