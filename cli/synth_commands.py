@@ -37,6 +37,8 @@ def register(sub) -> None:
                    help="calibration board spec (default charuco:7x5:0.16:0.12:DICT_4X4_50)")
     p.add_argument("--calib-poses", type=int, default=60, help="board poses waved through the volume (60)")
     p.add_argument("--wand-duration", type=float, default=20.0, help="seconds of wand wave (default 20)")
+    p.add_argument("--no-calibration", action="store_true",
+                   help="no board images, floor board or wand wave (a capture-only session)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--force", action="store_true", help="replace SESSION if it exists")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -83,7 +85,8 @@ def run_synth(args) -> int:
                        fps=args.fps, noise_px=args.noise_px, ghost_rate=args.ghost_rate, dropout=args.dropout,
                        labelled=args.labelled, images=args.images, image_frames=args.image_frames,
                        board=args.board or DEFAULT_BOARD, calib_poses=args.calib_poses,
-                       wand_duration=args.wand_duration, seed=args.seed)
+                       wand_duration=args.wand_duration, calibration=not args.no_calibration,
+                       seed=args.seed)
     progress = _Progress(args.quiet)
     try:
         s = make_session(args.session, opt, force=args.force, progress=progress)

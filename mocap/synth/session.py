@@ -51,6 +51,7 @@ class SynthOptions:
     board: str = DEFAULT_BOARD
     calib_poses: int = 60
     wand_duration: float = 20.0
+    calibration: bool = True  # False: no board images, floor or wand (a capture-only session)
     seed: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -144,6 +145,8 @@ def _toml_value(v) -> str:
 def format_session_toml(tables: dict[str, dict]) -> str:
     lines = ["# mocap session: paths are relative to this file's folder; lengths in metres, Z up."]
     for name, table in tables.items():
+        if table is None:
+            continue
         lines.append("")
         lines.append(f"[{name}]")
         for k, v in table.items():
@@ -205,15 +208,7 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
     from mocap.io.trc import write_trc
     from mocap.kinematics import end_site_positions
     from mocap.markerset import Markers
-    from mocap.synth.calibration_data import (
-        DEFAULT_WAND_SPACING,
-        board_wave_poses,
-        floor_pose,
-        render_calibration_images,
-        wand_detections,
-        wand_wave,
-        write_wand_csv,
-    )
+    from mocap.synth.calibration_data import DEFAULT_WAND_SPACING
     from mocap.synth.capture import body_capsules, simulate_capture
     from mocap.synth.markers import marker_positions
     from mocap.synth.rig import make_rig
@@ -244,7 +239,8 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
     timings["capture"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    for d in ("calibration/images", "calibration/floor", "capture", "truth"):
+    for d in ("calibration/images", "calibration/floor", "capture", "truth") if opt.calibration else \
+            ("capture", "truth"):
         (root / d).mkdir(parents=True, exist_ok=True)
     write_detections(root / "capture" / "detections.csv", det)
     write_calibration(root / "truth" / "calibration.toml", rig,
@@ -255,23 +251,10 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
     write_markerset(markerset, root / "truth" / "markerset.toml")
     timings["truth files"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    poses = board_wave_poses(vmin, vmax, n_poses=opt.calib_poses, max_tilt_deg=60.0, seed=opt.seed,
-                             spec=board)
-    n_views = len(poses) * rig.n_cameras
-    images = render_calibration_images(board, rig, poses, root / "calibration" / "images", seed=opt.seed,
-                                       progress=lambda done, total: progress("board images", done, total))
-    floor = render_calibration_images(board, rig, [floor_pose(board)], root / "calibration" / "floor",
-                                      seed=opt.seed + 1, names=["floor"], min_visible=0.1)
-    timings["board images"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    progress("wand", 0, 1)
-    wand_world = wand_wave(vmin, vmax, duration_s=opt.wand_duration, fps=motion.fps,
-                           spacing=DEFAULT_WAND_SPACING, seed=opt.seed)
-    wand = wand_detections(rig, wand_world, noise_px=opt.noise_px, seed=opt.seed)
-    write_wand_csv(root / "calibration" / "wand.csv", wand, rig.names)
-    timings["wand"] = time.perf_counter() - t
+    images, floor, wand = [], [], None
+    if opt.calibration:
+        images, floor, wand = _calibration_data(root, opt, board, rig, vmin, vmax, motion.fps, timings,
+                                                progress)
 
     ir_written = 0
     if opt.images:
@@ -288,7 +271,8 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
         "session": {"name": name, "created_by": f"mocap synth {__version__}", "seed": opt.seed,
                     "fps": float(motion.fps), "frames": motion.n_frames, "units": "m", "up": "z",
                     "motion": source, "cameras": list(rig.names), "resolution": list(opt.resolution)},
-        "calibration": {"board": board.spec, "images": "calibration/images", "floor": "calibration/floor",
+        "calibration": None if not opt.calibration else {
+                        "board": board.spec, "images": "calibration/images", "floor": "calibration/floor",
                         "wand": "calibration/wand.csv",
                         "wand_spacing": [float(x) for x in DEFAULT_WAND_SPACING],
                         "wand_fps": float(motion.fps)},
@@ -305,6 +289,37 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
     counts = {k: int(v) for k, v in info.items() if isinstance(v, int | np.integer)}
     return {"frames": motion.n_frames, "fps": motion.fps, "markers": len(markerset.names),
             "cameras": rig.n_cameras, "detections": int(det.frame.size), "capture": counts,
-            "board_images": len(images), "board_views": n_views, "floor_images": len(floor),
-            "wand_detections": int(wand.frame.size) if hasattr(wand, "frame") else None,
+            "board_images": len(images), "floor_images": len(floor),
+            "wand_detections": len(wand) if wand is not None else 0,
             "ir_images": ir_written, "seconds": timings}
+
+def _calibration_data(root, opt, board, rig, vmin, vmax, fps, timings, progress):
+    """Board images waved through the volume, the floor board and the wand wave."""
+    from mocap.synth.calibration_data import (
+        DEFAULT_WAND_SPACING,
+        board_wave_poses,
+        floor_pose,
+        render_calibration_images,
+        wand_detections,
+        wand_wave,
+        write_wand_csv,
+    )
+
+    t = time.perf_counter()
+    poses = board_wave_poses(vmin, vmax, n_poses=opt.calib_poses, max_tilt_deg=60.0, seed=opt.seed,
+                             spec=board)
+    images = render_calibration_images(board, rig, poses, root / "calibration" / "images", seed=opt.seed,
+                                       progress=lambda done, total: progress("board images", done, total))
+    floor = render_calibration_images(board, rig, [floor_pose(board)], root / "calibration" / "floor",
+                                      seed=opt.seed + 1, names=["floor"], min_visible=0.1)
+    timings["board images"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    progress("wand", 0, 1)
+    wand_world = wand_wave(vmin, vmax, duration_s=opt.wand_duration, fps=fps,
+                           spacing=DEFAULT_WAND_SPACING, seed=opt.seed)
+    wand = wand_detections(rig, wand_world, noise_px=opt.noise_px, seed=opt.seed)
+    write_wand_csv(root / "calibration" / "wand.csv", wand, rig.names)
+    timings["wand"] = time.perf_counter() - t
+
+    return images, floor, wand
