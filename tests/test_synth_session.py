@@ -120,3 +120,31 @@ def test_bad_arguments_one_line_and_nothing_written(extra, code, needle, tmp_pat
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr, r.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.bvh", "ms.toml"]
+
+
+def test_bvh_motion_gets_markers_placed_and_resampled(tmp_path):
+    from mocap.io.bvh import read_bvh
+    from mocap.io.markerset_toml import read_markerset
+
+    d = tmp_path / "bvh"
+    walk = ROOT / "sample_data" / "walk.bvh"
+    assert main(["synth", str(d), "--motion", str(walk), "--fps", "120", "--duration", "0.5",
+                 "--cameras", "3", "--resolution", "640x360", "--no-calibration", "--quiet"]) == 0
+    meta = tomllib.loads((d / "session.toml").read_text())
+    assert meta["session"]["fps"] == 120.0 and meta["session"]["frames"] == 61
+    assert "calibration" not in meta
+    ms = read_markerset(d / "truth" / "markerset.toml")
+    sk = read_bvh(d / "truth" / "skeleton.bvh").skeleton
+    joints = ms.check(sk)
+    assert np.all(np.bincount(joints)[np.bincount(joints) > 0] >= 3)  # three or more per segment
+
+
+def test_sample_session_is_what_its_command_makes(tmp_path):
+    sample = ROOT / "sample_data" / "session"
+    if not sample.is_dir():
+        pytest.skip("sample_data/session is absent")
+    cmd = (ROOT / "sample_data" / "README.md").read_text().split("```sh\nmocap synth sample_data/session ")[1]
+    args = cmd.split("\n")[0].split()
+    out = tmp_path / "session"
+    assert main(["synth", str(out), *args, "--quiet"]) == 0
+    assert _digest(out) == _digest(sample)

@@ -22,7 +22,7 @@ from mocap.errors import UsageError
 from mocap.motion import Motion
 
 __all__ = ["FILTERS", "CHANNELS", "butterworth", "savgol", "gaussian", "median", "filter_rotations",
-           "select_joints"]
+           "filter_frames", "lowpass_chordal", "select_joints"]
 
 FILTERS = ("butterworth", "savgol", "gaussian", "median")
 CHANNELS = ("all", "rotations", "positions")
@@ -99,32 +99,55 @@ def _filter_quaternions(x: np.ndarray, fn, mean_window: int, robust: bool) -> np
     return K.normalize(K.apply_residual(m.reshape(4, -1), rf)).reshape(4, nj, f)
 
 
-def _filter_positions(motion: Motion, fn, joints: np.ndarray) -> np.ndarray:
-    slots = np.array([k for k in (position_slot(motion, int(j)) for j in joints) if k is not None], np.intp)
-    pos = motion.positions.copy()
-    f = motion.n_frames
-    if not slots.size or f < 2:
-        return pos
-    flat = pos.reshape(f, -1)  # (F, 3P) view of the copy
-    cols = (3 * slots[:, None] + np.arange(3)).reshape(-1)
+def filter_frames(x: np.ndarray, fn, cols=None) -> np.ndarray:
+    """Copy of frames x (F, C) with the row filter ``fn`` applied to the columns ``cols`` (default all)
+    along the frames; a constant column is left exactly as it is. Joint chunks, up to two threads."""
+    out = x.copy()
+    f = x.shape[0]
+    cols = np.arange(x.shape[1]) if cols is None else np.asarray(cols, dtype=np.intp)
+    if not cols.size or f < 2:
+        return out
     dense = np.array_equal(cols, np.arange(cols[0], cols[-1] + 1))
 
     def work(sl):
         c = slice(cols[sl][0], cols[sl][-1] + 1) if dense else cols[sl]
-        src = flat[:, c]
-        x = K.frames_last(np.empty(src.shape[::-1]), src)  # (C, F)
-        moving = (x != x[:, :1]).any(axis=-1)  # a constant channel stays exactly as it is
+        src = x[:, c]
+        xt = K.frames_last(np.empty(src.shape[::-1]), src)  # (C, F)
+        moving = (xt != xt[:, :1]).any(axis=-1)
         if moving.all():
             if dense:
-                K.frames_first(flat[:, c], fn(x))
+                K.frames_first(out[:, c], fn(xt))
             else:
-                flat[:, c] = fn(x).T
+                out[:, c] = fn(xt).T
         elif moving.any():
-            idx = cols[sl][moving]
-            flat[:, idx] = fn(x[moving]).T
+            out[:, cols[sl][moving]] = fn(xt[moving]).T
 
     K.parallel_map(work, K.joint_chunks(cols.size, f))
-    return pos
+    return out
+
+
+def _filter_positions(motion: Motion, fn, joints: np.ndarray) -> np.ndarray:
+    slots = np.array([k for k in (position_slot(motion, int(j)) for j in joints) if k is not None], np.intp)
+    f = motion.n_frames
+    if not slots.size:
+        return motion.positions.copy()
+    cols = (3 * slots[:, None] + np.arange(3)).reshape(-1)
+    return filter_frames(motion.positions.reshape(f, -1), fn, cols).reshape(motion.positions.shape)
+
+
+def lowpass_chordal(motion: Motion, cutoff: float, order: int) -> Motion:
+    """A cheaper zero-phase Butterworth low-pass for anti-aliasing: on the hemisphere-continuous quaternion
+    components (renormalised) and the position channels. Within the few frames a filter near the Nyquist
+    frequency spans, rotations differ little and this is the log-space filter to second order."""
+    from mocap.edit.interpolate import _continuous
+
+    fps = motion.fps
+    fn = lambda x: signals.butterworth(x, fps, cutoff, order)  # noqa: E731
+    f, j = motion.rotations.shape[:2]
+    q = filter_frames(_continuous(motion.rotations).reshape(f, -1), fn).reshape(f, j, 4)
+    q /= np.sqrt(np.einsum("fjc,fjc->fj", q, q))[..., None]
+    pos = filter_frames(motion.positions.reshape(f, -1), fn).reshape(motion.positions.shape)
+    return motion.replace(rotations=q, positions=pos)
 
 
 def _apply(motion: Motion, fn, mean_window: int, joints, channels: str, robust: bool = False) -> Motion:

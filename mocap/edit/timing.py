@@ -3,8 +3,9 @@
 The output is the input sampled at new (fractional) source frames (``mocap.edit.interpolate``: rotations by
 slerp or a cubic, positions by a cubic). Where that reads the input faster than its own rate (``speed`` above
 1, ``resample`` to a lower rate) the input is first low-passed below the output's Nyquist frequency (a
-zero-phase Butterworth of order 8 at 0.9 times the output's Nyquist frequency, ``mocap.edit.filters``) so
-fast detail does not alias into slow wobble; ``lowpass=False`` skips it (then resampling up and back down
+zero-phase Butterworth of order 8 at 0.9 times the output's Nyquist frequency, on the hemisphere-continuous
+quaternion components, renormalised: ``mocap.edit.filters.lowpass_chordal``) so fast detail does not alias
+into slow wobble; ``lowpass=False`` skips it (then resampling up and back down
 returns the frames exactly).
 """
 
@@ -14,7 +15,8 @@ import math
 
 import numpy as np
 
-from mocap.edit.filters import butterworth
+from mocap.edit.filters import lowpass_chordal
+from mocap.edit.signals import check_cutoff
 from mocap.edit.interpolate import check_method, sample
 from mocap.edit.signals import check_positive
 from mocap.errors import UsageError
@@ -30,7 +32,8 @@ def _antialiased(motion: Motion, step: float, lowpass: bool) -> Motion:
     """The motion low-passed for reading it ``step`` source frames per output frame (no-op if step <= 1)."""
     if not lowpass or step <= 1.0 + 1e-12 or motion.n_frames < 3:
         return motion
-    return butterworth(motion, ANTIALIAS * motion.fps / (2.0 * step), order=ANTIALIAS_ORDER)
+    cutoff = check_cutoff(ANTIALIAS * motion.fps / (2.0 * step), motion.fps)
+    return lowpass_chordal(motion, cutoff, ANTIALIAS_ORDER)
 
 
 def _count(span: float) -> int:
