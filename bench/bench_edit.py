@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import scipy
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -52,6 +53,8 @@ def cases(m, fps: float):
         ("speed", "factor 0.5, slerp", lambda: edit.speed(m, 0.5, "slerp")),
         ("resample", f"{fps:g} to 60 fps (anti-alias low-pass)", lambda: edit.resample(m, 60)),
         ("resample", f"{fps:g} to 100 fps (anti-alias low-pass)", lambda: edit.resample(m, 100)),
+        ("resample", f"{fps:g} to 60 fps, no low-pass (`--no-lowpass`)",
+         lambda: edit.resample(m, 60, lowpass=False)),
         ("resample", f"{fps:g} to 240 fps (200,000 frames)", lambda: edit.resample(m, 240)),
         ("timewarp", "2 keys, PCHIP map", lambda: edit.timewarp(m, [(25_000, 30_000), (75_000, 70_000)])),
         ("reverse", "", lambda: edit.reverse(m)),
@@ -110,9 +113,17 @@ def main() -> None:
         "filters.",
         "",
         f"Machine: {machine()}, load average {load:.1f} at the start (other work on the machine slows the "
-        f"timings). Versions: Python {platform.python_version()}, numpy {np.__version__}.",
+        f"timings; between runs on this shared machine the same case varies by up to about a third). "
+        f"Versions: Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}.",
         "",
         text,
+        "",
+        "Where the time goes in the slow rows: the zero-phase Butterworth runs an IIR recursion forward and "
+        "backward over every frame of 120 channels (60 rotations as rotation vectors, 60 position "
+        "channels): about 0.5 s of `sosfilt` alone for order 4 on one core, twice that for the order-8 "
+        "anti-alias filter of `speed` above 1 and `resample` to a lower rate; the median filter runs two "
+        "selection networks per channel. Without the low-pass, resampling is a tridiagonal solve and one "
+        "sparse matrix product over all channels.",
         "",
     ]
     out = Path(args.out)

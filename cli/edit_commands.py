@@ -90,11 +90,7 @@ def run_edit(args) -> int:
         p, op = _op_parser(args.target)
         a = p.parse_args(args.rest)
         values = {o.name: getattr(a, o.name) for o in op.options}
-        inputs = [Path(a.input)] + [Path(x) for x in (values.get("clips") or [])]
-        if values.get("clip"):
-            inputs.append(Path(values["clip"]))
-        for spec in values.get("pose") or []:
-            inputs.append(Path(spec.partition("=")[2].rpartition("@")[0] or spec.partition("=")[2]))
+        inputs = [Path(a.input)] + [Path(p) for p in _named_files(values)]
     else:
         if args.target.startswith("-") or not any(a == "--script" or a.startswith("--script=")
                                                   for a in args.rest):
@@ -102,7 +98,12 @@ def run_edit(args) -> int:
                              "the input file of 'mocap edit IN -o OUT --script EDITS.toml', not "
                              f"{args.target!r}")
         a = _script_parser().parse_args([args.target] + args.rest)
-        op, values, inputs = None, None, [Path(a.input)]
+        op, values, inputs = None, None, [Path(a.input), Path(a.script)]
+        from mocap.edit.script import load_script
+
+        base = Path(a.script).parent
+        for _, step in load_script(a.script):
+            inputs += [base / p for p in _named_files(step)]
     _check_paths(a, inputs)
 
     from mocap.edit.ops import Context, apply_op
@@ -127,6 +128,21 @@ def run_edit(args) -> int:
     print(f"wrote {a.output} ({motion.n_frames} frames at {motion.fps:.6g} fps, {motion.skeleton.n_joints} "
           f"joints)", file=sys.stderr)
     return 0
+
+
+def _named_files(values: dict) -> list[str]:
+    """The files an operation's options name (clips and pose files), as written."""
+    files = []
+    clips = values.get("clips") or []
+    files += [clips] if isinstance(clips, str) else [c for c in clips if isinstance(c, str)]
+    if isinstance(values.get("clip"), str):
+        files.append(values["clip"])
+    poses = values.get("pose") or []
+    for spec in [poses] if isinstance(poses, str) else poses:
+        if isinstance(spec, str):
+            rest = spec.partition("=")[2]
+            files.append(rest.rpartition("@")[0] or rest)
+    return [f for f in files if f]
 
 
 def _check_paths(a, inputs) -> None:

@@ -153,6 +153,18 @@ def test_script_errors_name_the_script_and_the_operation(tmp_path, script, needl
     assert not (tmp_path / "o.bvh").exists()
 
 
+def test_script_may_not_overwrite_a_file_it_reads(tmp_path):
+    take = tmp_path / "take.bvh"
+    take.write_bytes(SAMPLE.read_bytes())
+    clip = tmp_path / "clip.bvh"
+    clip.write_bytes(SAMPLE.read_bytes())
+    script = tmp_path / "edits.toml"
+    script.write_text('[[op]]\nname = "concat"\nclips = ["clip.bvh"]\n')
+    r = run("edit", take, "-o", clip, "--script", script, "--force")
+    assert r.returncode == 2 and "same file as the input" in r.stderr
+    assert clip.read_bytes() == SAMPLE.read_bytes()
+
+
 @pytest.mark.parametrize("args,code,needle", [
     (["edit", "cut", "{w}", "-o", "{o}", "--end", "900"], 2, "--end must be a frame in 0..240 (0..4s), got"),
     (["edit", "cut", "{w}", "-o", "{o}", "--start", "9s"], 2, "--start must be a frame in 0..240"),

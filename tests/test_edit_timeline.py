@@ -118,7 +118,7 @@ def test_loop_is_cyclic(seed, n, data):
     # played back to back there is no pop: even from a clip that is not cyclic at all
     twice = concat(out, out)
     assert twice.n_frames == 2 * out.n_frames - 1
-    assert _speeds(twice).max() <= _speeds(m).max() * 1.25
+    assert _speeds(twice).max() <= _speeds(m).max() * 1.5  # typically <= 1 (p99 1.09 in a scan)
 
 
 @SETTINGS

@@ -22,7 +22,7 @@ from mocap.errors import UsageError
 from mocap.motion import Motion
 
 __all__ = ["FILTERS", "CHANNELS", "butterworth", "savgol", "gaussian", "median", "filter_rotations",
-           "filter_frames", "lowpass_chordal", "select_joints"]
+           "filter_frames", "select_joints"]
 
 FILTERS = ("butterworth", "savgol", "gaussian", "median")
 CHANNELS = ("all", "rotations", "positions")
@@ -133,21 +133,6 @@ def _filter_positions(motion: Motion, fn, joints: np.ndarray) -> np.ndarray:
         return motion.positions.copy()
     cols = (3 * slots[:, None] + np.arange(3)).reshape(-1)
     return filter_frames(motion.positions.reshape(f, -1), fn, cols).reshape(motion.positions.shape)
-
-
-def lowpass_chordal(motion: Motion, cutoff: float, order: int) -> Motion:
-    """A cheaper zero-phase Butterworth low-pass for anti-aliasing: on the hemisphere-continuous quaternion
-    components (renormalised) and the position channels. Within the few frames a filter near the Nyquist
-    frequency spans, rotations differ little and this is the log-space filter to second order."""
-    from mocap.edit.interpolate import _continuous
-
-    fps = motion.fps
-    fn = lambda x: signals.butterworth(x, fps, cutoff, order)  # noqa: E731
-    f, j = motion.rotations.shape[:2]
-    q = filter_frames(_continuous(motion.rotations).reshape(f, -1), fn).reshape(f, j, 4)
-    q /= np.sqrt(np.einsum("fjc,fjc->fj", q, q))[..., None]
-    pos = filter_frames(motion.positions.reshape(f, -1), fn).reshape(motion.positions.shape)
-    return motion.replace(rotations=q, positions=pos)
 
 
 def _apply(motion: Motion, fn, mean_window: int, joints, channels: str, robust: bool = False) -> Motion:

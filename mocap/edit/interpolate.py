@@ -20,6 +20,7 @@ from mocap.motion import Motion
 __all__ = ["METHODS", "sample", "sample_rotations", "sample_positions", "spline_coefficients", "cubic_matrix"]
 
 METHODS = ("cubic", "slerp")
+_SLERP_PIECE = 512  # output frames per piece of the slerp (its temporaries stay in cache)
 
 
 def check_method(method: str) -> str:
@@ -122,17 +123,24 @@ def sample_rotations(rot: np.ndarray, src: np.ndarray, method: str = "cubic", ma
     if method == "cubic":
         return _normalized(_cubic(q.reshape(f, -1), src, matrix).reshape(src.size, j, 4))
     i, u = _cells(src, f)
-    d = q[1:] - q[:-1]
-    s = q[1:] + q[:-1]
-    omega = 2.0 * np.arctan2(np.sqrt(np.einsum("fjc,fjc->fj", d, d)), np.sqrt(np.einsum("fjc,fjc->fj", s, s)))
-    om = omega[i]  # (K, J)
+    out = np.empty((src.size, j, 4))
+    for a in range(0, src.size, _SLERP_PIECE):
+        sl = slice(a, a + _SLERP_PIECE)
+        out[sl] = _slerp(q[i[sl]], q[i[sl] + 1], u[sl, None])
+    return out
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(K, J, 4) slerp of hemisphere-aligned unit quaternions q0, q1 (K, J, 4) at fractions u (K, 1)."""
+    d = q1 - q0
+    s = q1 + q0
+    om = 2.0 * np.arctan2(np.sqrt(np.einsum("kjc,kjc->kj", d, d)), np.sqrt(np.einsum("kjc,kjc->kj", s, s)))
     small = om < 1e-6
     sin_o = np.sin(np.where(small, 1.0, om))
-    uu = u[:, None]
-    a = np.where(small, 1.0 - uu, np.sin((1.0 - uu) * om) / sin_o)
-    b = np.where(small, uu, np.sin(uu * om) / sin_o)
-    out = q[i] * a[..., None]
-    out += q[i + 1] * b[..., None]
+    a = np.where(small, 1.0 - u, np.sin((1.0 - u) * om) / sin_o)
+    b = np.where(small, u, np.sin(u * om) / sin_o)
+    out = q0 * a[..., None]
+    out += q1 * b[..., None]
     return _normalized(out)
 
 

@@ -1,12 +1,11 @@
 """Warping a motion in time: speed, resample, timewarp, reverse.
 
 The output is the input sampled at new (fractional) source frames (``mocap.edit.interpolate``: rotations by
-slerp or a cubic, positions by a cubic). Where that reads the input faster than its own rate (``speed`` above
-1, ``resample`` to a lower rate) the input is first low-passed below the output's Nyquist frequency (a
-zero-phase Butterworth of order 8 at 0.9 times the output's Nyquist frequency, on the hemisphere-continuous
-quaternion components, renormalised: ``mocap.edit.filters.lowpass_chordal``) so fast detail does not alias
-into slow wobble; ``lowpass=False`` skips it (then resampling up and back down
-returns the frames exactly).
+slerp or a cubic, positions by a cubic). Where that reads the input faster than its own rate (``speed``
+above 1, ``resample`` to a lower rate) the input is first low-passed below the output's Nyquist frequency
+(a zero-phase Butterworth of order 8 at 0.9 times the output's Nyquist frequency, on the rotations as
+``mocap.edit.filters.butterworth`` does it) so fast detail does not alias into slow wobble;
+``lowpass=False`` skips it (then resampling up and back down returns the frames exactly).
 """
 
 from __future__ import annotations
@@ -15,10 +14,9 @@ import math
 
 import numpy as np
 
-from mocap.edit.filters import lowpass_chordal
-from mocap.edit.signals import check_cutoff
+from mocap.edit.filters import butterworth
 from mocap.edit.interpolate import check_method, sample
-from mocap.edit.signals import check_positive
+from mocap.edit.signals import check_cutoff, check_positive
 from mocap.errors import UsageError
 from mocap.motion import Motion
 
@@ -33,7 +31,7 @@ def _antialiased(motion: Motion, step: float, lowpass: bool) -> Motion:
     if not lowpass or step <= 1.0 + 1e-12 or motion.n_frames < 3:
         return motion
     cutoff = check_cutoff(ANTIALIAS * motion.fps / (2.0 * step), motion.fps)
-    return lowpass_chordal(motion, cutoff, ANTIALIAS_ORDER)
+    return butterworth(motion, cutoff, order=ANTIALIAS_ORDER)
 
 
 def _count(span: float) -> int:
