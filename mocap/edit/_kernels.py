@@ -68,6 +68,10 @@ def frames_last(dst: np.ndarray, src: np.ndarray, block: int = 1024) -> np.ndarr
 
 def frames_first(dst: np.ndarray, src: np.ndarray, block: int = 1024) -> np.ndarray:
     """``dst[...] = src.T`` for ``src`` with frames last and ``dst`` with frames first, in blocks."""
+    if src.ndim == 3:  # (C, J, F) -> (F, J, C): one 2-D transpose per component (C is short)
+        for c in range(src.shape[0]):
+            frames_first(dst[..., c], src[c], block)
+        return dst
     f = src.shape[-1]
     for a in range(0, f, block):
         dst[a:a + block] = src[..., a:a + block].T

@@ -102,11 +102,14 @@ def _filter_quaternions(x: np.ndarray, fn, mean_window: int, robust: bool) -> np
 def filter_frames(x: np.ndarray, fn, cols=None) -> np.ndarray:
     """Copy of frames x (F, C) with the row filter ``fn`` applied to the columns ``cols`` (default all)
     along the frames; a constant column is left exactly as it is. Joint chunks, up to two threads."""
-    out = x.copy()
     f = x.shape[0]
     cols = np.arange(x.shape[1]) if cols is None else np.asarray(cols, dtype=np.intp)
     if not cols.size or f < 2:
-        return out
+        return x.copy()
+    out = np.empty_like(x)  # every column is written: filtered, or copied if unchanged
+    rest = np.setdiff1d(np.arange(x.shape[1]), cols)
+    if rest.size:
+        out[:, rest] = x[:, rest]
     dense = np.array_equal(cols, np.arange(cols[0], cols[-1] + 1))
 
     def work(sl):
@@ -119,8 +122,11 @@ def filter_frames(x: np.ndarray, fn, cols=None) -> np.ndarray:
                 K.frames_first(out[:, c], fn(xt))
             else:
                 out[:, c] = fn(xt).T
-        elif moving.any():
-            out[:, cols[sl][moving]] = fn(xt[moving]).T
+        else:
+            still = cols[sl][~moving]
+            out[:, still] = x[:, still]
+            if moving.any():
+                out[:, cols[sl][moving]] = fn(xt[moving]).T
 
     K.parallel_map(work, K.joint_chunks(cols.size, f))
     return out

@@ -123,24 +123,42 @@ def sample_rotations(rot: np.ndarray, src: np.ndarray, method: str = "cubic", ma
     if method == "cubic":
         return _normalized(_cubic(q.reshape(f, -1), src, matrix).reshape(src.size, j, 4))
     i, u = _cells(src, f)
+    om, sin_o = _arcs(q)
     out = np.empty((src.size, j, 4))
     for a in range(0, src.size, _SLERP_PIECE):
         sl = slice(a, a + _SLERP_PIECE)
-        out[sl] = _slerp(q[i[sl]], q[i[sl] + 1], u[sl, None])
+        ii = i[sl]
+        out[sl] = _slerp(q[ii], q[ii + 1], u[sl, None], om[ii], sin_o[ii])
     return out
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(K, J, 4) slerp of hemisphere-aligned unit quaternions q0, q1 (K, J, 4) at fractions u (K, 1)."""
-    d = q1 - q0
-    s = q1 + q0
-    om = 2.0 * np.arctan2(np.sqrt(np.einsum("kjc,kjc->kj", d, d)), np.sqrt(np.einsum("kjc,kjc->kj", s, s)))
+def _arcs(q: np.ndarray):
+    """(om, sin_o) (F - 1, J): the angle between consecutive hemisphere-aligned unit quaternions q (F, J, 4)
+    and its sine (1 where the angle is below 1e-6), once per interval however many outputs it holds."""
+    n = q.shape[0] - 1
+    om = np.empty((n, q.shape[1]))
+    for a in range(0, n, _SLERP_PIECE):
+        q0, q1 = q[a:min(a + _SLERP_PIECE, n)], q[a + 1:a + 1 + _SLERP_PIECE]
+        d = q1 - q0
+        s = q1 + q0
+        om[a:a + _SLERP_PIECE] = 2.0 * np.arctan2(np.sqrt(np.einsum("kjc,kjc->kj", d, d)),
+                                                   np.sqrt(np.einsum("kjc,kjc->kj", s, s)))
+    return om, np.sin(np.where(om < 1e-6, 1.0, om))
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray, om: np.ndarray, sin_o: np.ndarray) -> np.ndarray:
+    """(K, J, 4) slerp of hemisphere-aligned unit quaternions q0, q1 (K, J, 4) at fractions u (K, 1), the
+    arcs between them ``om`` (K, J) with their sines ``sin_o`` (``_arcs``)."""
     small = om < 1e-6
-    sin_o = np.sin(np.where(small, 1.0, om))
     a = np.where(small, 1.0 - u, np.sin((1.0 - u) * om) / sin_o)
     b = np.where(small, u, np.sin(u * om) / sin_o)
-    out = q0 * a[..., None]
-    out += q1 * b[..., None]
+    out = np.empty(q0.shape)
+    t = np.empty(a.shape)
+    for c in range(q0.shape[-1]):
+        o = out[..., c]
+        np.multiply(q0[..., c], a, out=o)
+        np.multiply(q1[..., c], b, out=t)
+        o += t
     return _normalized(out)
 
 

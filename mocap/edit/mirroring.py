@@ -168,19 +168,30 @@ def _quat_map(n_left: np.ndarray, n_right: np.ndarray) -> np.ndarray:
     return right @ conj
 
 
-def _apply_maps(x: np.ndarray, maps: np.ndarray, order: np.ndarray) -> np.ndarray:
+def _apply_maps(x: np.ndarray, maps: np.ndarray, order: np.ndarray, block: int = 4096) -> np.ndarray:
     """out[:, k] = maps[order[k]] @ x[:, order[k]] for x (F, N, D) and per-column maps (N, D, D); columns
-    whose map is a signed identity are a sign flip, the others four (three) broadcast multiply-adds."""
-    xs = x[:, order]
-    m = maps[order]
-    d = x.shape[-1]
-    diagonal = np.all(m * (1 - np.eye(d)) == 0, axis=(1, 2))
-    if diagonal.all():
-        xs *= np.einsum("nkk->nk", m)
-        return xs
-    out = xs[..., :1] * m[:, :, 0]
-    for k in range(1, d):
-        out += xs[..., k:k + 1] * m[:, :, k]
+    whose map is a signed identity are a sign flip, the others D broadcast multiply-adds per component.
+    Blocks of frames, each mapped in place (column j by maps[j]) as component planes (frames, columns) and
+    then permuted into the output: the temporaries stay in cache and no inner loop is D long."""
+    f, n, d = x.shape
+    out = np.empty((f, order.size, d))
+    if np.all(maps * (1 - np.eye(d)) == 0):
+        diag = np.einsum("nkk->nk", maps[order])
+        for a in range(0, f, block):
+            np.multiply(x[a:a + block, order], diag, out=out[a:a + block])
+        return out
+    y = np.empty((min(block, f), n, d))
+    t = np.empty((min(block, f), n))
+    for a in range(0, f, block):
+        xb = x[a:a + block]
+        yb, tb = y[:xb.shape[0]], t[:xb.shape[0]]
+        for i in range(d):
+            yi = yb[..., i]
+            np.multiply(xb[..., 0], maps[:, i, 0], out=yi)
+            for k in range(1, d):
+                np.multiply(xb[..., k], maps[:, i, k], out=tb)
+                yi += tb
+        np.take(yb, order, axis=1, out=out[a:a + block])
     return out
 
 

@@ -178,9 +178,16 @@ def _windows(x: np.ndarray, window: int):
 
 
 def _unflat(values: np.ndarray, rows, stride: int, n: int) -> np.ndarray:
-    full = np.zeros(int(np.prod(rows, dtype=np.int64)) * stride)
-    full[:values.size] = values
-    return full.reshape(tuple(rows) + (stride,))[..., :n]
+    """(rows..., n) view of the first n of every ``stride`` values (the windows starting in each row's own
+    frames; ``values`` is one per window start, ``rows * stride - 2 h`` of them): no copy."""
+    from numpy.lib.stride_tricks import as_strided
+
+    rows = tuple(int(r) for r in rows)
+    strides, step = [], stride * values.itemsize
+    for r in reversed(rows):  # rows laid end to end, ``stride`` values apart
+        strides.insert(0, step)
+        step *= r
+    return as_strided(values, shape=rows + (n,), strides=tuple(strides) + (values.itemsize,))
 
 
 def running_median(x: np.ndarray, window: int) -> np.ndarray:
