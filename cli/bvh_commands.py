@@ -68,15 +68,15 @@ def run_info(args) -> int:
         "frame_time_s": motion.frame_time,
         "fps": motion.fps,
         "duration_s": motion.duration,
-        "extent_m": {"min": [float(v) for v in lo], "max": [float(v) for v in hi],
-                     "size": [float(v) for v in hi - lo]},
+        "extent_m": None if not world.size else {"min": [float(v) for v in lo], "max": [float(v) for v in hi],
+                                                 "size": [float(v) for v in hi - lo]},
         "axes": "Z-up, metres (converted from the file's "
                 f"{args.bvh_units}, {args.bvh_up.upper()}-up)",
     }
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
-    e = info["extent_m"]
+    e = info["extent_m"] or {"min": [np.nan] * 3, "max": [np.nan] * 3, "size": [np.nan] * 3}
     rows = [
         ("file", info["file"]),
         ("joints", f"{sk.n_joints} ({len(sk.roots)} root: {', '.join(info['roots'])}), "

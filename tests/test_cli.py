@@ -95,3 +95,12 @@ def test_console_script_start_up_does_not_import_jax():
     code = "import sys; from cli.main import build_parser; build_parser(); print('jax' in sys.modules)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.stdout.strip() == "False"
+
+
+def test_info_on_a_take_without_frames(tmp_path, capsys):
+    p = tmp_path / "rest.bvh"
+    p.write_text(CANONICAL.split("Frames:")[0] + "Frames: 0\nFrame Time: 0.01\n")
+    assert main(["info", "--json", str(p)]) == 0
+    info = json.loads(capsys.readouterr().out)  # valid JSON: no NaN
+    assert info["frames"] == 0 and info["extent_m"] is None
+    assert main(["info", str(p)]) == 0

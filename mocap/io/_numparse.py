@@ -23,7 +23,7 @@ __all__ = ["NumberSyntaxError", "parse_floats"]
 
 _POW10_TABLE = np.concatenate(([0], 10 ** np.arange(19, dtype=np.int64)))  # index = rank + 1
 _POW10_F = 10.0 ** np.arange(23)
-_CHUNK = 1 << 19  # bytes per chunk: big enough for numpy's per-call overhead, small enough for the cache
+_CHUNK = 1 << 20  # bytes per chunk: big enough for numpy's per-call overhead, small enough for the cache
 _THREADS = 2
 _EXACT_MANTISSA = 2**53
 
