@@ -17,6 +17,7 @@ from pathlib import Path
 from mocap.errors import UsageError
 
 _UNITS = ("m", "dm", "cm", "mm", "in", "ft")
+_POSITIONAL = {"speed": "factor", "resample": "fps"}  # the 'speed FACTOR', 'resample FPS'
 
 
 class _Parser(argparse.ArgumentParser):
@@ -60,6 +61,9 @@ def _op_parser(name: str):
     op = OPS[name]
     p = _Parser(prog=f"mocap edit {name}", description=op.help[:1].upper() + op.help[1:] + ".")
     p.add_argument("input", metavar="IN.bvh", help="BVH file to edit (never modified)")
+    if name in _POSITIONAL:  # 'mocap edit speed IN 2' as well as '--factor 2'
+        key = _POSITIONAL[name]
+        p.add_argument("positional", nargs="?", metavar=key.upper(), help=f"same as --{key}")
     for o in op.options:
         text = o.help
         if o.choices and "default" not in o.help:
@@ -90,6 +94,11 @@ def run_edit(args) -> int:
         p, op = _op_parser(args.target)
         a = p.parse_args(args.rest)
         values = {o.name: getattr(a, o.name) for o in op.options}
+        if getattr(a, "positional", None) is not None:
+            key = _POSITIONAL[args.target]
+            if values.get(key) is not None:
+                raise UsageError(f"mocap edit {args.target}: give {key.upper()} or --{key}, not both")
+            values[key] = a.positional
         inputs = [Path(a.input)] + [Path(p) for p in _named_files(values)]
     else:
         if args.target.startswith("-") or not any(a == "--script" or a.startswith("--script=")

@@ -226,3 +226,19 @@ def test_help_lists_operations_and_stays_light():
     code = "import sys; from cli.main import build_parser; build_parser(); print('scipy' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=ROOT).stdout.strip() == "False"
+
+
+def test_speed_and_resample_take_their_value_positionally(tmp_path):
+    from test_bvh_grammar import CANONICAL
+
+    from cli.main import main
+    from mocap.io.bvh import read_bvh
+
+    src = tmp_path / "in.bvh"
+    src.write_text(CANONICAL)
+    a, b = tmp_path / "a.bvh", tmp_path / "b.bvh"
+    assert main(["edit", "resample", str(src), "60", "-o", str(a)]) == 0
+    assert main(["edit", "resample", str(src), "--fps", "60", "-o", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes() and read_bvh(a).fps == 60
+    assert main(["edit", "speed", str(src), "0.5", "-o", str(tmp_path / "c.bvh")]) == 0
+    assert main(["edit", "speed", str(src), "0.5", "--factor", "2", "-o", str(tmp_path / "d.bvh")]) == 2
