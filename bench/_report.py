@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import platform
+import statistics
+import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -41,3 +43,13 @@ def write_section(path: Path, title: str, lines: list[str]) -> None:
         old = old[:start] + (old[nxt + 1:] if nxt >= 0 else "")
     body = "\n".join([title, ""] + list(lines)).rstrip("\n")
     path.write_text(old.rstrip("\n") + "\n\n" + body + "\n")
+
+
+def median_time(fn, repeats: int) -> float:
+    """Median wall time of ``repeats`` calls of ``fn``, seconds."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import statistics
 import sys
 import tempfile
 import time
@@ -30,7 +29,7 @@ from mocap.rotations import quat_from_euler  # noqa: E402
 from mocap.skeleton import Skeleton  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _report import machine, versions, write_section  # noqa: E402
+from _report import machine, median_time, versions, write_section  # noqa: E402
 
 ROT = ("Zrotation", "Xrotation", "Yrotation")
 POS = ("Xposition", "Yposition", "Zposition")
@@ -54,15 +53,6 @@ def make_motion(n_frames: int, n_joints: int = 60, seed: int = 0) -> Motion:
     rot = quat_from_euler(angles, "ZXY", degrees=True)
     pos = offsets[None] + rng.normal(0, 0.01, size=(n_frames, n_joints, 3))
     return Motion(sk, rot, pos, 1 / 120)
-
-
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from _report import machine, versions, write_section  # noqa: E402
+from _report import machine, median_time, versions, write_section  # noqa: E402
 from bench_bvh import make_motion  # noqa: E402
 
 from mocap import edit  # noqa: E402
@@ -70,15 +68,6 @@ def cases(m, fps: float):
     ]
 
 
-def timed(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=100_000)
@@ -93,7 +82,7 @@ def main() -> None:
     for op, what, fn in cases(m, m.fps):
         if args.only and op != args.only:
             continue
-        t = timed(fn, args.repeats)
+        t = median_time(fn, args.repeats)
         rows.append((op, what, t))
         print(f"{op:<10} {what:<62} {t * 1e3:8.0f} ms", flush=True)
     table = ["| operation | parameters | median | under 1 s |", "|---|---|---|---|"]

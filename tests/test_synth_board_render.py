@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from camera_helpers import look_at_pose
 
 from mocap.calibrate.boards import parse_board
 from mocap.camera_model import distort
@@ -25,19 +26,8 @@ DIST_NONE = (0.0, 0.0, 0.0, 0.0, 0.0)
 DIST_BARREL = (-0.25, 0.05, 4e-4, -3e-4, 0.0)
 
 
-def look_at(eye, target=(0.0, 0.0, 1.0)):
-    """(rvec, tvec) world -> camera of a camera at ``eye`` looking at ``target``, image y down."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return cv2.Rodrigues(R)[0].ravel(), -R @ eye
-
-
 def make_rig(dists, eye=(0.0, -1.0, 1.2), f=1400.0, size=(W, H)):
-    poses = [look_at(eye) for _ in dists]
+    poses = [look_at_pose(eye) for _ in dists]
     K = [[[f, 0, (size[0] - 1) / 2 + 7], [0, f * 1.001, (size[1] - 1) / 2 - 5], [0, 0, 1]]] * len(dists)
     return CameraRig(tuple(f"c{i}" for i in range(len(dists))), [size] * len(dists), K, dists,
                      [p[0] for p in poses], [p[1] for p in poses])

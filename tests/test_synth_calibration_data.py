@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from camera_helpers import look_at_pose
 
 from mocap.calibrate.boards import parse_board
 from mocap.cameras import CameraRig
@@ -26,20 +27,10 @@ LO, HI = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.0])
 SPEC = parse_board("charuco:7x5:0.1:0.075:DICT_4X4_50")
 
 
-def look_at(eye, target):
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return cv2.Rodrigues(R)[0].ravel(), -R @ eye
-
-
 def ring_rig(n=4, size=(640, 360), f=330.0, radius=5.0):
     """``n`` cameras on a ring 2.5 m high around the volume, aimed at its centre."""
     az = 2 * np.pi * np.arange(n) / n + 0.3
-    poses = [look_at((radius * np.cos(a), radius * np.sin(a), 2.5), (0, 0, 0.9)) for a in az]
+    poses = [look_at_pose((radius * np.cos(a), radius * np.sin(a), 2.5), (0, 0, 0.9)) for a in az]
     K = [[[f, 0, (size[0] - 1) / 2], [0, f, (size[1] - 1) / 2], [0, 0, 1]]] * n
     dist = [(-0.1 * (i % 2), 0.01, 0, 0, 0) for i in range(n)]
     return CameraRig(tuple(f"cam{i + 1}" for i in range(n)), [size] * n, K, dist, [p[0] for p in poses],
@@ -163,7 +154,7 @@ def test_wand_detections():
     assert 0.15 < err.std() < 0.25
 
     # a camera looking away sees nothing; a wand behind another camera is dropped, not mirrored
-    away = look_at((0, 0, 1), (0, 20, 1))
+    away = look_at_pose((0, 0, 1), (0, 20, 1))
     rig2 = CameraRig(("out",), [(640, 360)], [rig.K[0]], [rig.dist[0]], [away[0]], [away[1]])
     behind = w + np.array([0.0, -30.0, 0.0])
     assert len(wand_detections(rig2, behind)) == 0

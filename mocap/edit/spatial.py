@@ -25,22 +25,16 @@ def pivot_point(motion: Motion, pivot=None) -> np.ndarray:
         return np.zeros(3)
     if isinstance(pivot, str) and pivot == "root":
         return ground_pose(motion, 0)[0]
-    try:
-        p = np.asarray(pivot, dtype=np.float64)
-    except (TypeError, ValueError):
-        p = np.full(1, np.nan)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
-        raise UsageError(f"--pivot must be origin, root or three numbers x,y,z (metres), not {pivot!r}")
-    return p
+    return _vector(pivot, "--pivot", "origin, root or three numbers x,y,z (metres)")
 
 
-def _vector(v, option: str) -> np.ndarray:
+def _vector(v, option: str, allowed: str = "three numbers x,y,z") -> np.ndarray:
     try:
         a = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError):
         a = np.full(1, np.nan)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise UsageError(f"{option} must be three numbers x,y,z, not {v!r}")
+        raise UsageError(f"{option} must be {allowed}, not {v!r}")
     return a
 
 
