@@ -23,7 +23,15 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cli import bvh_commands, edit_commands, synth_commands
+    from cli import (
+        bvh_commands,
+        calibrate_commands,
+        edit_commands,
+        pipeline_commands,
+        reconstruct_commands,
+        solve_commands,
+        synth_commands,
+    )
 
     parser = _Parser(prog="mocap", description="Optical motion-capture processing pipeline.")
     parser.add_argument("--version", action="version", version=f"mocap {__version__}")
@@ -32,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     bvh_commands.register(sub)
     edit_commands.register(sub)
     synth_commands.register(sub)
+    calibrate_commands.register(sub)
+    reconstruct_commands.register(sub)
+    solve_commands.register(sub)
+    pipeline_commands.register(sub)
     return parser
 
 

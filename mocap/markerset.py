@@ -112,13 +112,17 @@ class MarkerSet:
 class Markers:
     """names: (M,) unique; positions: (F, M, 3) metres, Z-up, NaN where missing; rate: Hz;
     frames: (F,) frame numbers (default 1..F, as TRC counts); times: (F,) seconds (default (frame -
-    first frame) / rate)."""
+    first frame) / rate); residuals: (F, M) metres (a reconstruction's 3D residual, as C3D stores it;
+    NaN where unknown) or None; filled: (F, M) bool, True where a sample was filled (gap filling), or
+    None (nothing filled)."""
 
     names: tuple[str, ...]
     positions: np.ndarray
     rate: float
     frames: np.ndarray | None = field(default=None)
     times: np.ndarray | None = field(default=None)
+    residuals: np.ndarray | None = field(default=None)
+    filled: np.ndarray | None = field(default=None)
 
     def __post_init__(self):
         names = tuple(str(n) for n in self.names)
@@ -142,6 +146,17 @@ class Markers:
         object.__setattr__(self, "rate", rate)
         object.__setattr__(self, "frames", _readonly(frames))
         object.__setattr__(self, "times", _readonly(times))
+        shape = (n, len(names))
+        if self.residuals is not None:
+            res = np.array(self.residuals, dtype=np.float64)
+            if res.shape != shape:
+                raise ValueError(f"residuals must have shape {shape}, not {res.shape}")
+            object.__setattr__(self, "residuals", _readonly(res))
+        if self.filled is not None:
+            fil = np.array(self.filled, dtype=bool)
+            if fil.shape != shape:
+                raise ValueError(f"filled must have shape {shape}, not {fil.shape}")
+            object.__setattr__(self, "filled", _readonly(fil))
 
     @property
     def n_frames(self) -> int:

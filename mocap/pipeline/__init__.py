@@ -1,0 +1,1 @@
+"""End to end: the session runner, batches, evaluation against the truth, reports, the demo."""

@@ -1,0 +1,1 @@
+"""Solving: labelled markers to joint angles (subject calibration, segment frames, IK; docs/solving.md)."""
