@@ -4,8 +4,12 @@ is seen (all three coordinates finite), so a filter never reaches across a gap; 
 
 The filters are those of ``mocap.edit.signals`` with the same options as for motions. A run shorter than a
 filter needs is handled with what fits (a shorter Savitzky-Golay or median window, a shorter reflection for
-the Butterworth filter); a single-frame run is kept as it is. (Marker files come with the TRC / C3D
-readers; these functions take the arrays.)
+the Butterworth filter); a single-frame run is kept as it is. Runs of the same length, of every marker,
+are filtered together as rows of one array (the filters are row by row), so the Python loop is over the
+distinct run lengths, not over markers or runs.
+
+`filter_marker_take` does the same on a `Markers` take (with the command line's option names and times in
+frames or seconds); `mocap edit filter IN.trc|IN.c3d -o OUT.trc|OUT.c3d` calls it.
 """
 
 from __future__ import annotations
@@ -15,7 +19,10 @@ import numpy as np
 from mocap.edit import signals
 from mocap.errors import UsageError
 
-__all__ = ["contiguous_runs", "filter_markers"]
+__all__ = ["contiguous_runs", "run_table", "filter_markers", "filter_marker_take", "MARKER_FILTER_OPTIONS"]
+
+# The options of 'mocap edit filter' that apply to marker trajectories (joints and channels do not).
+MARKER_FILTER_OPTIONS = ("method", "cutoff", "order", "window", "polyorder", "sigma", "threshold")
 
 
 def contiguous_runs(valid: np.ndarray) -> list[tuple[int, int]]:
@@ -23,6 +30,18 @@ def contiguous_runs(valid: np.ndarray) -> list[tuple[int, int]]:
     v = np.concatenate([[False], np.asarray(valid, dtype=bool), [False]])
     edges = np.flatnonzero(v[1:] != v[:-1])
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def run_table(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every run of True down the columns of an (F, M) boolean array: (starts, lengths, columns), in column
+    then frame order, without a Python loop."""
+    v = np.asarray(valid, dtype=bool)
+    f, m = v.shape
+    pad = np.zeros((1, m), bool)
+    d = np.diff(np.concatenate([pad, v, pad]).astype(np.int8), axis=0)
+    col_s, start = np.nonzero(d.T == 1)  # row-major over (M, F+1): column order, then frame order
+    _, stop = np.nonzero(d.T == -1)
+    return start, stop - start, col_s
 
 
 def _row_filter(method: str, fps: float, params: dict):
@@ -64,8 +83,64 @@ def filter_markers(markers, fps: float, method: str = "butterworth", **params) -
     fn = _row_filter(method, fps, params)
     seen = np.isfinite(x).all(axis=2)
     x[~seen] = np.nan  # a partly missing sample is a gap
-    for m in range(x.shape[1]):
-        for a, b in contiguous_runs(seen[:, m]):
-            if b - a >= 2:
-                x[a:b, m] = fn(np.ascontiguousarray(x[a:b, m].T)).T
+    starts, lengths, cols = run_table(seen)
+    for length in np.unique(lengths[lengths >= 2]).tolist():
+        pick = lengths == length
+        frames = starts[pick][:, None] + np.arange(length)  # (n, L)
+        col = cols[pick][:, None]
+        rows = x[frames, col].transpose(0, 2, 1).reshape(-1, length)  # (n * 3, L): x, y, z of each run
+        out = fn(np.ascontiguousarray(rows)).reshape(-1, 3, length).transpose(0, 2, 1)
+        x[frames, col] = out
     return x
+
+
+def filter_marker_take(take, values: dict):
+    """`Markers` ``take`` filtered per contiguous run with the options of ``mocap edit filter`` (``values``:
+    name -> raw value, None = not given; times in frames or seconds such as "0.05s"). Names, rate, frames,
+    residuals and filled flags are kept; gaps stay gaps."""
+    from mocap.edit.ops import OPS, _check_required
+    from mocap.edit.times import parse_time
+    from mocap.markerset import Markers
+
+    op = OPS["filter"]
+    given = {k: v for k, v in values.items() if v is not None}
+    extra = sorted(set(given) - set(MARKER_FILTER_OPTIONS))
+    if extra:
+        raise UsageError(f"filter: --{extra[0].replace('_', '-')} applies to BVH motions, not marker files "
+                         f"(marker files take {', '.join('--' + o for o in MARKER_FILTER_OPTIONS)})")
+    values = {o.name: values.get(o.name) for o in op.options if o.name in MARKER_FILTER_OPTIONS}
+    _check_required(op, values)
+    defaults = {o.name: o.default for o in op.options}
+    get = {k: (defaults[k] if v is None else v) for k, v in values.items()}
+    method = get["method"]
+    if method not in ("butterworth", "savgol", "gaussian", "median"):
+        raise UsageError(f"--method must be one of butterworth, savgol, gaussian, median, not {method!r}")
+    frame_time = 1.0 / take.rate
+
+    def number(name, integer=False):
+        v = get[name]
+        try:
+            if isinstance(v, bool):
+                raise ValueError
+            return int(v) if integer else float(v)
+        except (TypeError, ValueError):
+            what = "a whole number" if integer else "a number"
+            raise UsageError(f"--{name} must be {what}, not {v!r}") from None
+
+    params: dict = {}
+    if method == "butterworth":
+        if get["cutoff"] is None:
+            raise UsageError("--cutoff is required for the Butterworth filter (Hz, below half the frame rate "
+                             f"{take.rate / 2:.6g})")
+        params = dict(cutoff=number("cutoff"), order=number("order", integer=True))
+    elif method == "savgol":
+        params = dict(window=parse_time(get["window"], frame_time, "--window"),
+                      polyorder=number("polyorder", integer=True))
+    elif method == "gaussian":
+        if get["sigma"] is None:
+            raise UsageError("--sigma is required for the Gaussian filter (frames, or seconds such as 0.02s)")
+        params = dict(sigma=parse_time(get["sigma"], frame_time, "--sigma", fractional=True))
+    else:
+        params = dict(window=parse_time(get["window"], frame_time, "--window"), threshold=number("threshold"))
+    pos = filter_markers(take.positions, take.rate, method, **params)
+    return Markers(take.names, pos, take.rate, take.frames, take.times, take.residuals, take.filled)

@@ -63,15 +63,20 @@ def _unique_strings(col: np.ndarray):
 def _data_line_numbers(text: bytes) -> np.ndarray:
     """1-based line numbers of the non-blank lines after the header (error path only)."""
     lines = text.split(b"\n")
-    return np.array([i + 1 for i, ln in enumerate(lines) if i > 0 and ln.strip(b"\r")], np.int64)
+    return np.array([i + 1 for i, ln in enumerate(lines) if i > 0 and ln.strip()], np.int64)
 
 
-def _diagnose(path: str, text: bytes, columns: list[str], fallback: str):
-    """Find and raise the first bad line of a CSV that loadtxt refused (error path: a Python loop)."""
+def _diagnose(path: str, text: bytes, columns: list[str], fallback: str) -> bool:
+    """Find and raise the first bad line of a CSV that loadtxt refused (error path: a Python loop).
+    Returns True (instead of raising) when the only problem is lines of nothing but spaces or tabs."""
     lines = text.decode("utf-8", "replace").split("\n")
+    spaces = False
     for i, raw in enumerate(lines[1:], 2):
         line = raw.rstrip("\r")
         if not line:
+            continue
+        if not line.strip():
+            spaces = True
             continue
         fields = next(csv.reader([line]))
         if len(fields) != len(columns):
@@ -79,6 +84,9 @@ def _diagnose(path: str, text: bytes, columns: list[str], fallback: str):
                               f"found {len(fields)}", i)
         for name, value in zip(columns, fields, strict=True):
             v = value.strip()
+            if not v and name in _DTYPES:
+                what = "a whole number" if name == "frame" else "a number"
+                raise FormatError(path, f"{name}: expected {what}, found '' (an empty field)", i)
             if name == "frame":
                 try:
                     int(v)
@@ -89,7 +97,14 @@ def _diagnose(path: str, text: bytes, columns: list[str], fallback: str):
                     float(v)
                 except ValueError:
                     raise FormatError(path, f"{name}: expected a number, found {value!r}", i) from None
+    if spaces:
+        return True
     raise FormatError(path, f"cannot parse: {fallback}")
+
+
+def _drop_space_lines(data: bytes) -> bytes:
+    """``data`` without the lines that hold only spaces or tabs (blank lines, as the format allows)."""
+    return b"\n".join(ln for ln in data.split(b"\n") if ln.strip() or not ln)
 
 
 def _check(path, text, ok: np.ndarray, message: str):
@@ -151,13 +166,18 @@ def _read_csv(path: str, data: bytes, camera_names, label_names) -> Detections:
                           longest + 1)
     width = int(lengths.max()) + 1
     dtype = [(c, _DTYPES.get(c, f"U{width}")) for c in columns]
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
-            arr = np.loadtxt(io.BytesIO(data), delimiter=",", skiprows=1, dtype=dtype, quotechar='"',
-                             comments=None, encoding="latin-1", ndmin=1)
-    except ValueError as e:
-        _diagnose(path, data, columns, str(e))
+    arr = None
+    for attempt in range(2):
+        try:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+                arr = np.loadtxt(io.BytesIO(data if attempt == 0 else _drop_space_lines(data)), delimiter=",",
+                                 skiprows=1, dtype=dtype, quotechar='"', comments=None, encoding="latin-1",
+                                 ndmin=1)
+            break
+        except ValueError as e:
+            if attempt or not _diagnose(path, data, columns, str(e)):
+                raise FormatError(path, f"cannot parse: {e}") from None
     _check(path, data, arr["frame"] >= 0, "frame: expected a whole number >= 0")
     for c in ("x", "y", "confidence"):
         if c in columns:

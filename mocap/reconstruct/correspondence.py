@@ -1,0 +1,422 @@
+"""Correspondence of unlabelled 2D blobs across cameras, vectorised over all frames of a capture.
+
+1. **Epipolar pairs**, per camera pair (i, j): every blob a of camera i defines a line in camera j; all
+   those lines pass through the epipole, so each line (and each blob b of camera j, through the line
+   joining it to the epipole) has an angle in the pencil of lines. Sorting the blobs of camera j by
+   (frame, angle) turns the search for b near a's line into two ``searchsorted`` calls per blob; the
+   angular window of each blob follows from the pixel tolerance and its distance to the epipole (blobs
+   near the epipole, whose angle is ill-defined, are paired with every blob of their frame). The
+   candidates are then checked by the symmetric epipolar distance in pixels.
+2. **Triangles**: a pair (a, b) of cameras (i, j) is triangulated and projected into every camera k > j;
+   a blob c of camera k that is an epipolar candidate of a and lies within the reprojection tolerance of
+   the projection closes a triangle (a, b, c): three views that agree on one 3D point. Wrong pairings
+   (two markers on one epipolar line, stray reflections) rarely close a triangle.
+3. **Points**: blobs linked by triangle edges form connected components (scipy's ``csgraph``). A
+   component with at most one blob per camera is one point: triangulated with outlier-camera dropping.
+   Components with two blobs in one camera (two markers joined by a wrong triangle, or a merged blob)
+   are split: every triangle becomes a hypothesis, extended with the component's blobs that it
+   reprojects onto, and hypotheses are accepted greedily (most cameras, then smallest residual), each
+   blob used at most once, in vectorised rounds.
+4. Points with fewer than ``min_cameras`` cameras or a residual above ``max_residual_px`` are rejected.
+
+Loops run over camera pairs, triples and acceptance rounds only; never over frames, points or blobs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.cameras import CameraRig
+from mocap.reconstruct.triangulation import triangulate_dense
+
+__all__ = ["CorrespondenceResult", "epipolar_pairs", "correspond"]
+
+_KEY_SPAN = 10.0  # frame * _KEY_SPAN + pi + angle: angles (shifted copies in [-pi, 2pi)) fit in one frame
+
+
+@dataclass(frozen=True, eq=False)
+class CorrespondenceResult:
+    """frame (P,), xyz (P, 3) metres, residual (P,) px, n_cameras (P,); views (P, C) int: the detection
+    row used by each point in each camera (-1 none); assignment (N,) int: each detection's point (-1:
+    unused, e.g. a ghost); stats: counts for the report."""
+
+    frame: np.ndarray
+    xyz: np.ndarray
+    residual: np.ndarray
+    n_cameras: np.ndarray
+    views: np.ndarray
+    assignment: np.ndarray
+    stats: dict
+
+
+def _relative(rig: CameraRig, i: int, j: int):
+    """Rotation and translation from camera i's frame to camera j's: X_j = R X_i + t; essential matrix."""
+    R_all = np.asarray(rig.R)
+    R = R_all[j] @ R_all[i].T
+    t = rig.tvec[j] - R @ rig.tvec[i]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return R, t, tx @ R
+
+
+def _pencil_basis(e: np.ndarray):
+    """Orthonormal u, v spanning the lines through the (homogeneous) epipole e (lines l with l . e = 0)."""
+    e = e / np.linalg.norm(e)
+    a = np.eye(3)[np.argmin(np.abs(e))]
+    u = np.cross(e, a)
+    u /= np.linalg.norm(u)
+    return u, np.cross(e, u)
+
+
+def _homog(xn):
+    return np.column_stack([xn, np.ones(xn.shape[0])])
+
+
+def epipolar_pairs(rig: CameraRig, i: int, j: int, frame_a, xn_a, frame_b, xn_b, tol_px: float):
+    """Candidate pairs between blobs A of camera i and B of camera j (undistorted normalised ``xn_*``,
+    ``frame_*`` each): (ia, ib) index arrays into A and B of the pairs in the same frame whose symmetric
+    epipolar distance is below ``tol_px`` pixels (in each camera's focal length)."""
+    _, t, E = _relative(rig, i, j)
+    u, v = _pencil_basis(t)  # the epipole in camera j is t (camera i's centre seen from j)
+    fi = 0.5 * (rig.K[i, 0, 0] + rig.K[i, 1, 1])
+    fj = 0.5 * (rig.K[j, 0, 0] + rig.K[j, 1, 1])
+    ha, hb = _homog(xn_a), _homog(xn_b)
+    la = ha @ E.T  # lines in camera j of the blobs of camera i
+    pa, qa = la @ u, la @ v
+    phi_a = np.arctan2(qa, pa) % np.pi
+    # angular half-width from a's own error: |d phi / d a| * tol
+    Eu, Ev = (E.T @ u)[:2], (E.T @ v)[:2]
+    g = (pa[:, None] * Ev - qa[:, None] * Eu) / np.maximum(pa * pa + qa * qa, 1e-300)[:, None]
+    da = np.linalg.norm(g, axis=1) * (tol_px / fi)
+    lb = np.cross(np.broadcast_to(t, hb.shape), hb)  # the line through the epipole and b
+    pb, qb = lb @ u, lb @ v
+    phi_b = np.arctan2(qb, pb) % np.pi
+    w = -np.sin(phi_b)[:, None] * u + np.cos(phi_b)[:, None] * v  # d line / d phi
+    line = np.cos(phi_b)[:, None] * u + np.sin(phi_b)[:, None] * v
+    db = (tol_px / fj) * np.hypot(line[:, 0], line[:, 1]) / np.maximum(np.abs(np.einsum("ki,ki->k", w, hb)),
+                                                                       1e-300)
+    cap = float(np.quantile(db, 0.99)) if db.size else 0.0
+    cap = min(cap, 0.25)
+    wide = db > cap
+    # narrow b's: sorted keys with copies shifted by -pi and +pi for the wrap-around of the angle
+    nb = np.flatnonzero(~wide)
+    key_b = (frame_b[nb] * _KEY_SPAN + np.pi + phi_b[nb])[None, :] + np.array([-np.pi, 0.0, np.pi])[:, None]
+    key_b = key_b.reshape(-1)
+    idx_b = np.tile(nb, 3)
+    o = np.argsort(key_b, kind="stable")
+    key_b, idx_b = key_b[o], idx_b[o]
+    half = np.minimum(da + cap, 0.5 * np.pi - 1e-9)
+    centre = frame_a * _KEY_SPAN + np.pi + phi_a
+    lo = np.searchsorted(key_b, centre - half, "left")
+    hi = np.searchsorted(key_b, centre + half, "right")
+    cnt = hi - lo
+    ia = np.repeat(np.arange(xn_a.shape[0]), cnt)
+    start = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+    ib = idx_b[np.arange(ia.size) + start]
+    # wide b's (near the epipole): every a of the same frame
+    wb = np.flatnonzero(wide)
+    if wb.size:
+        fa_sorted = np.argsort(frame_a, kind="stable")
+        fa = frame_a[fa_sorted]
+        lo2 = np.searchsorted(fa, frame_b[wb], "left")
+        hi2 = np.searchsorted(fa, frame_b[wb], "right")
+        c2 = hi2 - lo2
+        ib2 = np.repeat(wb, c2)
+        s2 = np.repeat(lo2 - np.concatenate([[0], np.cumsum(c2)[:-1]]), c2)
+        ia2 = fa_sorted[np.arange(ib2.size) + s2]
+        ia, ib = np.concatenate([ia, ia2]), np.concatenate([ib, ib2])
+    # exact test: symmetric epipolar distance in pixels
+    l_j = la[ia]
+    d_j = np.abs(np.einsum("ki,ki->k", l_j, hb[ib])) / np.hypot(l_j[:, 0], l_j[:, 1]) * fj
+    l_i = hb[ib] @ E
+    d_i = np.abs(np.einsum("ki,ki->k", l_i, ha[ia])) / np.hypot(l_i[:, 0], l_i[:, 1]) * fi
+    ok = (d_j < tol_px) & (d_i < tol_px)
+    return ia[ok], ib[ok]
+
+
+def _midpoints(O1, d1, O2, d2):
+    """Closest-approach midpoints of rays O1 + s d1, O2 + t d2 (all (K, 3)), and s, t (depth along d)."""
+    w = O1 - O2
+    a = np.einsum("ki,ki->k", d1, d1)
+    b = np.einsum("ki,ki->k", d1, d2)
+    c = np.einsum("ki,ki->k", d2, d2)
+    d = np.einsum("ki,ki->k", d1, w)
+    e = np.einsum("ki,ki->k", d2, w)
+    den = a * c - b * b
+    den = np.where(np.abs(den) > 1e-15, den, np.nan)
+    s = (b * e - c * d) / den
+    t = (a * e - b * d) / den
+    return 0.5 * (O1 + s[:, None] * d1 + O2 + t[:, None] * d2), s, t
+
+
+def _project_norm(rig_R, rig_t, k, X):
+    """Undistorted normalised coordinates and depth of X (K, 3) in camera k."""
+    xc = X @ rig_R[k].T + rig_t[k]
+    z = xc[:, 2]
+    zs = np.where(z > 1e-9, z, 1e-9)
+    return xc[:, :2] / zs[:, None], z
+
+
+def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar_px: float = 2.0,
+               reprojection_px: float = 2.0, min_cameras: int = 3, max_residual_px: float = 1.5,
+               outlier_px: float = 1.0, iterations: int = 3, passes: int = 2) -> CorrespondenceResult:
+    """3D points from unlabelled detections (rows ``frame``, ``camera``, raw pixels ``xy``, undistorted
+    normalised ``xn``); see the module docstring. Thresholds in pixels. After the first pass, the
+    detections left unused are matched again (``passes`` in all): blobs freed by a rejected or split
+    hypothesis get a second chance."""
+    frame = np.asarray(frame, np.int64)
+    camera = np.asarray(camera, np.int64)
+    xy = np.asarray(xy, np.float64)
+    xn = np.asarray(xn, np.float64)
+    N = frame.shape[0]
+    kw = dict(epipolar_px=epipolar_px, reprojection_px=reprojection_px, min_cameras=min_cameras,
+              max_residual_px=max_residual_px, outlier_px=outlier_px, iterations=iterations)
+    rows = np.arange(N)
+    parts, stats = [], {}
+    for p in range(max(1, passes)):
+        r = _correspond_once(rig, frame[rows], camera[rows], xy[rows], xn[rows], **kw)
+        parts.append((r, rows))
+        for k, v in r.stats.items():
+            stats[k] = stats.get(k, 0) + v if p else v
+        rows = rows[r.assignment < 0]
+        if rows.size == 0 or r.stats["points"] == 0:
+            break
+    if min_cameras <= 2 and rows.size:
+        r = _two_view_points(rig, frame[rows], camera[rows], xy[rows], xn[rows], epipolar_px, max_residual_px,
+                             iterations)
+        parts.append((r, rows))
+        stats["two_camera_points"] = r.stats["points"]
+    stats["detections"] = int(N)
+    fr = np.concatenate([r.frame for r, _ in parts])
+    order = np.argsort(fr, kind="stable")
+    V = np.concatenate([np.where(r.views >= 0, rw[np.maximum(r.views, 0)], -1) for r, rw in parts])[order]
+    assignment = np.full(N, -1, np.int64)
+    pr, pc = np.nonzero(V >= 0)
+    assignment[V[pr, pc]] = pr
+    stats["points"] = int(V.shape[0])
+    stats["unused_detections"] = int((assignment < 0).sum())
+    cat = lambda name: np.concatenate([getattr(r, name) for r, _ in parts])[order]  # noqa: E731
+    return CorrespondenceResult(fr[order], cat("xyz"), cat("residual"), cat("n_cameras"), V, assignment,
+                                stats)
+
+
+def _all_pairs(rig, frame, camera, xn, epipolar_px):
+    C = rig.n_cameras
+    rows_of = [np.flatnonzero(camera == c) for c in range(C)]
+    pair_a, pair_b = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for i in range(C):  # a loop over camera pairs; each pair is vectorised over all frames
+        for j in range(i + 1, C):
+            A, B = rows_of[i], rows_of[j]
+            if A.size == 0 or B.size == 0:
+                continue
+            ia, ib = epipolar_pairs(rig, i, j, frame[A], xn[A], frame[B], xn[B], epipolar_px)
+            pair_a.append(A[ia])
+            pair_b.append(B[ib])
+    return np.concatenate(pair_a), np.concatenate(pair_b)
+
+
+def _two_view_points(rig, frame, camera, xy, xn, epipolar_px, max_residual_px, iterations):
+    """Points seen by two cameras only (``min_cameras`` 2): epipolar pairs whose two blobs have no other
+    candidate in any camera (an unambiguous pair), triangulated and checked by their residual."""
+    N, C = frame.shape[0], rig.n_cameras
+    ea, eb = _all_pairs(rig, frame, camera, xn, epipolar_px)
+    cnt = np.bincount(np.concatenate([ea, eb]), minlength=N)
+    ok = (cnt[ea] == 1) & (cnt[eb] == 1)
+    ea, eb = ea[ok], eb[ok]
+    V = np.full((ea.size, C), -1, np.int64)
+    V[np.arange(ea.size), camera[ea]] = ea
+    V[np.arange(ea.size), camera[eb]] = eb
+    res = _triangulate_views(rig, V, xn, xy, 2, np.inf, iterations)
+    keep = (res.n_cameras == 2) & (res.residual <= max_residual_px)
+    V = V[keep]
+    fr = frame[ea[keep]]
+    o = np.argsort(fr, kind="stable")
+    assignment = np.full(N, -1, np.int64)
+    pr, pc = np.nonzero(V[o] >= 0)
+    assignment[V[o][pr, pc]] = pr
+    return CorrespondenceResult(fr[o], res.xyz[keep][o], res.residual[keep][o], res.n_cameras[keep][o], V[o],
+                                assignment, {"points": int(keep.sum())})
+
+
+def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, reprojection_px, min_cameras,
+                     max_residual_px, outlier_px, iterations) -> CorrespondenceResult:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    frame = np.asarray(frame, np.int64)
+    camera = np.asarray(camera, np.int64)
+    xy = np.asarray(xy, np.float64)
+    xn = np.asarray(xn, np.float64)
+    N, C = frame.shape[0], rig.n_cameras
+    R, tv = np.asarray(rig.R), np.asarray(rig.tvec)
+    centers = np.asarray(rig.centers)
+    f = 0.5 * (rig.K[:, 0, 0] + rig.K[:, 1, 1])
+    rows_of = [np.flatnonzero(camera == c) for c in range(C)]
+    # world ray directions of every detection
+    dirs = np.empty((N, 3))
+    for c in range(C):
+        r = rows_of[c]
+        dirs[r] = _homog(xn[r]) @ R[c]  # R^T [x, y, 1]
+    stats = {"detections": int(N)}
+
+    # 1. epipolar candidates for every camera pair
+    ea, eb = _all_pairs(rig, frame, camera, xn, epipolar_px)
+    stats["epipolar_pairs"] = int(ea.size)
+
+    # CSR of candidates per (blob, other camera), both directions
+    src = np.concatenate([ea, eb])
+    dst = np.concatenate([eb, ea])
+    key = src * C + camera[dst]
+    o = np.argsort(key, kind="stable")
+    dst_sorted = dst[o]
+    csr = np.searchsorted(key[o], np.arange(N * C + 1))
+
+    # 2. triangles: pair (a, b) in cameras i < j, third blob c of camera k > j among a's candidates
+    X_ab, s_ab, t_ab = _midpoints(centers[camera[ea]], dirs[ea], centers[camera[eb]], dirs[eb])
+    front = (s_ab > 0) & (t_ab > 0)
+    tri = []
+    for k in range(C):
+        sel = np.flatnonzero(front & (camera[eb] < k))
+        if sel.size == 0:
+            continue
+        a = ea[sel]
+        lo, hi = csr[a * C + k], csr[a * C + k + 1]
+        cnt = hi - lo
+        e_idx = np.repeat(sel, cnt)
+        start = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+        c_idx = dst_sorted[np.arange(e_idx.size) + start]
+        p, z = _project_norm(R, tv, k, X_ab[e_idx])
+        d = np.hypot(*(p - xn[c_idx]).T) * f[k]
+        ok = (z > 0) & (d < reprojection_px)
+        tri.append(np.column_stack([ea[e_idx[ok]], eb[e_idx[ok]], c_idx[ok]]))
+    tri = np.concatenate(tri) if tri else np.zeros((0, 3), np.int64)
+    stats["triangles"] = int(tri.shape[0])
+
+    # 3. components of the blob graph linked by triangle edges
+    ei = np.concatenate([tri[:, 0], tri[:, 0], tri[:, 1]])
+    ej = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 2]])
+    g = coo_matrix((np.ones(ei.size, np.int8), (ei, ej)), shape=(N, N)).tocsr()
+    _, comp = connected_components(g, directed=False)
+    in_tri = np.zeros(N, bool)
+    in_tri[tri.reshape(-1)] = True
+    comp = np.where(in_tri, comp, -1)
+    members = np.flatnonzero(in_tri)
+    uc, cinv = np.unique(comp[members], return_inverse=True)
+    n_comp = uc.size
+    # a camera seen twice in a component: a conflict
+    cc = np.bincount(cinv * C + camera[members], minlength=n_comp * C).reshape(n_comp, C)
+    conflict = (cc > 1).any(axis=1)
+    stats["components"] = int(n_comp)
+    stats["conflicts"] = int(conflict.sum())
+    views_list = []
+    # clean components: one point each
+    clean = np.flatnonzero(~conflict)
+    cm = members[~conflict[cinv]]
+    cidx = np.searchsorted(clean, cinv[~conflict[cinv]])
+    V = np.full((clean.size, C), -1, np.int64)
+    V[cidx, camera[cm]] = cm
+    views_list.append(V)
+
+    # conflicting components: hypotheses from their triangles, accepted greedily
+    if conflict.any():
+        t_comp = cinv[np.searchsorted(members, tri[:, 0])]
+        tsel = np.flatnonzero(conflict[t_comp])
+        H = _split_conflicts(rig, tri[tsel], t_comp[tsel], members, cinv, camera, xn, xy, f, R, tv,
+                             reprojection_px, min_cameras, outlier_px, iterations)
+        views_list.append(H)
+    V = np.concatenate(views_list)
+
+    # 4. triangulate, reject, and make sure each blob is used once (conflict hypotheses already are)
+    res = _triangulate_views(rig, V, xn, xy, min_cameras, outlier_px, iterations)
+    keep = (res.n_cameras >= min_cameras) & (res.residual <= max_residual_px)
+    stats["rejected_points"] = int((~keep).sum())
+    V = np.where(res.used, V, -1)[keep]
+    frames_pt = frame[V.max(axis=1)]
+    order = np.argsort(frames_pt, kind="stable")
+    V = V[order]
+    assignment = np.full(N, -1, np.int64)
+    rr, cc_ = np.nonzero(V >= 0)
+    assignment[V[rr, cc_]] = rr
+    stats["points"] = int(V.shape[0])
+    stats["unused_detections"] = int((assignment < 0).sum())
+    return CorrespondenceResult(frames_pt[order], res.xyz[keep][order], res.residual[keep][order],
+                                res.n_cameras[keep][order], V, assignment, stats)
+
+
+def _triangulate_views(rig, V, xn, xy, min_cameras, outlier_px, iterations):
+    seen = V >= 0
+    Vi = np.where(seen, V, 0)
+    return triangulate_dense(rig, xn[Vi], seen, xy=xy[Vi], iterations=iterations, outlier_px=outlier_px,
+                             min_cameras=min_cameras)
+
+
+def _split_conflicts(rig, tri, t_comp, members, cinv, camera, xn, xy, f, R, tv, reprojection_px,
+                     min_cameras, outlier_px, iterations):
+    """Views (H, C) of non-overlapping points from the triangles ``tri`` of conflicting components."""
+    C = rig.n_cameras
+    T = tri.shape[0]
+    V3 = np.full((T, C), -1, np.int64)
+    for k in range(3):
+        V3[np.arange(T), camera[tri[:, k]]] = tri[:, k]
+    r3 = _triangulate_views(rig, V3, xn, xy, 3, np.inf, 0)  # linear: only to find the other views
+    # extend each triangle with the blobs of its component that it reprojects onto (the best per camera)
+    order = np.argsort(cinv, kind="stable")
+    mem_sorted = members[order]
+    off = np.searchsorted(cinv[order], np.arange(cinv.max() + 2))
+    lo, hi = off[t_comp], off[t_comp + 1]
+    cnt = hi - lo
+    ti = np.repeat(np.arange(T), cnt)
+    start = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+    blob = mem_sorted[np.arange(ti.size) + start]
+    cam = camera[blob]
+    free = V3[ti, cam] < 0
+    ti, blob, cam = ti[free], blob[free], cam[free]
+    X = r3.xyz[ti]
+    d = np.full(ti.size, np.inf)
+    for k in range(C):
+        s = np.flatnonzero(cam == k)
+        if s.size:
+            p, z = _project_norm(R, tv, k, X[s])
+            d[s] = np.where(z > 0, np.hypot(*(p - xn[blob[s]]).T) * f[k], np.inf)
+    ok = d < reprojection_px
+    ti, blob, cam, d = ti[ok], blob[ok], cam[ok], d[ok]
+    o = np.lexsort((d, cam, ti))
+    ti, blob, cam = ti[o], blob[o], cam[o]
+    first = np.ones(ti.size, bool)
+    first[1:] = (ti[1:] != ti[:-1]) | (cam[1:] != cam[:-1])
+    Vh = V3.copy()
+    Vh[ti[first], cam[first]] = blob[first]
+    Vh = np.unique(Vh, axis=0)  # the triangles of one marker mostly extend to the same views
+    res = _triangulate_views(rig, Vh, xn, xy, min_cameras, outlier_px, iterations)
+    Vh = np.where(res.used, Vh, -1)
+    score = res.n_cameras * 1000.0 - np.nan_to_num(res.residual, nan=999.0)
+    alive = res.n_cameras >= min_cameras
+    accepted = []
+    taken = np.zeros(xn.shape[0], bool)
+    n_blobs = xn.shape[0]
+    for _ in range(50):  # rounds of parallel greedy acceptance (each round vectorised)
+        alive &= ~(taken[np.where(Vh >= 0, Vh, 0)] & (Vh >= 0)).any(axis=1)
+        if not alive.any():
+            break
+        h = np.flatnonzero(alive)
+        hr, hc = np.nonzero(Vh[h] >= 0)
+        b = Vh[h][hr, hc]
+        hid = h[hr]
+        # best hypothesis of each blob: highest score, ties by index
+        best = np.full(n_blobs, -1, np.int64)
+        o = np.lexsort((hid, -score[hid], b))
+        bfirst = np.ones(b.size, bool)
+        bfirst[1:] = b[o][1:] != b[o][:-1]
+        best[b[o][bfirst]] = hid[o][bfirst]
+        win = np.ones(Vh.shape[0], bool)
+        lose = hid[best[b] != hid]
+        win[lose] = False
+        win &= alive
+        wi = np.flatnonzero(win)
+        accepted.append(wi)
+        vb = Vh[wi]
+        taken[vb[vb >= 0]] = True
+        alive[wi] = False
+    acc = np.concatenate(accepted) if accepted else np.zeros(0, np.int64)
+    return Vh[acc]

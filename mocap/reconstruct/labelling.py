@@ -1,0 +1,598 @@
+"""Labelling: unlabelled trajectories named with a marker set and skeleton template.
+
+The template (`_label_template`): markers on one joint keep exact mutual distances (the marker set's
+offsets); any two markers stay within bounds given by the tree path between their joints.
+
+1. **Seed**: the first window of ``seed_frames`` frames where at least ``seed_fraction`` of the marker
+   set is seen (on trajectories of ``seed_min_length`` frames or more). Labels are assigned to the
+   trajectories of the window by a depth-first search with forward checking (smallest domain first):
+   a pair of trajectories may carry a pair of labels only if their distance over the window matches
+   (robust median and 5-95 % spread: within ``tol_exact`` of the exact distance, or inside the bounds
+   within ``tol_bound``); a segment with three or more labelled markers must fit its template rigidly
+   (Kabsch, within ``tol_exact`` RMS), and a trunk segment (root to head) must stand within
+   ``upright_tolerance_deg`` of upright: together with the distances this fixes left and right and any
+   heading (the search is over every orientation about the vertical). Cost: 10 per label left out plus
+   the squared exact-distance errors in units of ``tol_exact``; branch and bound keeps the cheapest.
+2. **Propagation**: the other trajectories, longest first (real markers before stray ghosts), each get the
+   free label (not carried by another trajectory in any of its frames) that agrees with the labelled
+   markers over its frames: exact distances (median error under ``tol_exact``) and bounds (violated in
+   under 5 % of frames), and continuity with the label's samples before and after (no faster than
+   ``max_speed``). A label without exact evidence needs continuity. The best label must beat the second
+   by a margin, else the trajectory stays unlabelled. Trajectories with no evidence yet are retried
+   after the others.
+3. **Swap repair**: every labelled sample whose exact distances to its segment's other markers are off by
+   more than ``tol_exact`` for ``swap_min_frames`` frames or more splits its trajectory there; the pieces
+   are labelled again by step 2 (a piece that changes label counts as a swap repaired).
+
+Output: `Markers` with the marker set's names in its order, NaN where unlabelled; ``residuals`` carried
+from the trajectories. Info: ``confidence`` per marker (0 to 1: samples-weighted mean over its pieces of
+1 - best cost / second cost, 1 where the label was the only candidate), ``trajectories`` (input),
+``used`` (labelled), ``unlabelled`` (dropped, ghosts mostly), ``unlabelled_samples``, ``swaps_repaired``,
+``seed_frame`` (0-based), ``labelled_fraction`` (of the input samples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.markerset import Markers, MarkerSet
+from mocap.reconstruct._label_template import Template, make_template
+from mocap.skeleton import Skeleton
+
+__all__ = ["LabelOptions", "label_trajectories"]
+
+_MISS = 10.0
+
+
+@dataclass(frozen=True)
+class LabelOptions:
+    """Labelling parameters (metres, frames, degrees, metres per second): see the module docstring.
+
+    seed_frames: frames of the seed window; seed_fraction: share of the marker set that must be seen to
+    seed; seed_min_length: trajectories shorter than this do not take part in the seed; tol_exact: error
+    allowed on an exact (same-joint) distance; tol_bound: slack on the distance bounds;
+    upright_tolerance_deg: tilt allowed for trunk segments at the seed; trunk_tol: largest distance of a
+    trunk marker from the trunk's rigid fit to the rest template at the seed (the trunk bends little); max_speed: continuity limit
+    between pieces of one label; min_length: shorter trajectories are left unlabelled; margin: the best
+    candidate's cost must be at least ``margin`` below the second's (costs: squared exact-distance
+    error in units of tol_exact, 2 without one; half the squared prediction error in units of its
+    tolerance, 2 without one; 10 times the share of frames breaking a bound); short_length: pieces
+    shorter than this need exact evidence; eval_frames: at most this many frames
+    of a trajectory are compared (evenly spread); swap_min_frames: consecutive inconsistent samples that
+    split a trajectory; max_nodes: search budget of the seed; max_gap: frames a label's prediction
+    reaches across a gap; pred_tol, pred_growth: tolerance of the neighbour prediction (metres, plus
+    metres per frame of gap)."""
+
+    seed_frames: int = 30
+    seed_fraction: float = 0.8
+    seed_min_length: int = 20
+    tol_exact: float = 0.005
+    tol_bound: float = 0.01
+    upright_tolerance_deg: float = 60.0
+    trunk_tol: float = 0.1
+    max_speed: float = 15.0
+    min_length: int = 3
+    margin: float = 1.0
+    short_length: int = 10
+    eval_frames: int = 120
+    swap_min_frames: int = 3
+    max_nodes: int = 200_000
+    max_gap: int = 240
+    pred_tol: float = 0.03
+    pred_growth: float = 0.0005
+
+
+def _kabsch_rms(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray]:
+    """RMS of the best proper rigid fit src -> dst ((K, 3) each) and its rotation."""
+    a = src - src.mean(axis=0)
+    b = dst - dst.mean(axis=0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(u @ vt))
+    r = (u @ np.diag([1.0, 1.0, d]) @ vt).T
+    res = b - a @ r.T
+    return float(np.sqrt((res ** 2).sum(axis=1).mean())), r
+
+
+class _Seed:
+    """Depth-first search with forward checking for the seed window's labels."""
+
+    def __init__(self, tpl: Template, opt: LabelOptions, x: np.ndarray):
+        # x: (W, C, 3) candidate positions over the window (NaN where unseen).
+        self.tpl, self.opt = tpl, opt
+        m = tpl.rest.shape[0]
+        c = x.shape[1]
+        d = np.linalg.norm(x[:, :, None] - x[:, None], axis=-1)  # (W, C, C)
+        with np.errstate(all="ignore"):
+            med = np.nanmedian(d, axis=0)
+            q = np.nanpercentile(d, [5, 95], axis=0)
+        ok = np.isfinite(med)
+        ex = tpl.exact[:, :, None, None]
+        dev = np.abs(med[None, None] - tpl.lo[:, :, None, None])  # lo == hi for exact pairs
+        spread = (q[1] - q[0])[None, None]
+        compat_ex = (dev < opt.tol_exact) & (spread < 2 * opt.tol_exact)
+        compat_bd = ((q[0][None, None] >= tpl.lo[:, :, None, None] - opt.tol_bound)
+                     & (q[1][None, None] <= tpl.hi[:, :, None, None] + opt.tol_bound))
+        self.compat = np.where(ex, compat_ex, compat_bd) & ok[None, None]
+        eye = np.eye(c, dtype=bool)
+        self.compat &= ~eye[None, None]
+        self.cost = np.where(ex, (dev / opt.tol_exact) ** 2, 0.0)
+        # Reference frame for the rigid checks: the window frame where most candidates are seen; a
+        # candidate unseen there takes its nearest seen frame.
+        seen = np.isfinite(x).all(axis=-1)
+        ref = int(np.argmax(seen.sum(axis=1)))
+        y = x[ref].copy()
+        for k in np.flatnonzero(~seen[ref]):
+            fr = np.flatnonzero(seen[:, k])
+            if fr.size:
+                y[k] = x[fr[np.argmin(np.abs(fr - ref))], k]
+        self.y = y
+        self.m, self.c = m, c
+        self.best_cost = np.inf
+        self.best = None
+        self.nodes = 0
+        self.floor = _MISS * max(0, m - c) + 1e-9 * 0 + 0.5  # a solution this cheap is not improved on
+        self.n_exact = tpl.exact.sum(axis=1)
+        self.cos_up = np.cos(np.radians(opt.upright_tolerance_deg))
+        self.group_of = np.full(m, -1)
+        for g, idx in enumerate(tpl.groups):
+            self.group_of[idx] = g
+
+    def _rigid_ok(self, asg: np.ndarray, a: int) -> bool:
+        g = self.group_of[a]
+        if g < 0:
+            return True
+        idx = self.tpl.groups[g]
+        idx = idx[asg[idx] >= 0]
+        if idx.size < 3:
+            return True
+        rms, r = _kabsch_rms(self.tpl.rest[idx], self.y[asg[idx]])
+        if not np.isfinite(rms) or rms > self.opt.tol_exact:
+            return False
+        if self.tpl.upright[a] and r[2, 2] < self.cos_up:
+            return False
+        return True
+
+    def _trunk_ok(self, asg: np.ndarray) -> bool:
+        """The trunk's labelled markers (root to head) fit the rest template as one body within
+        ``trunk_tol`` (a head facing backwards, or front and back markers swapped, do not)."""
+        idx = np.flatnonzero(self.tpl.upright & (asg >= 0))
+        if idx.size < 4 or np.unique(self.tpl.joint[idx]).size < 2:
+            return True
+        y = self.y[asg[idx]]
+        a = self.tpl.rest[idx]
+        _, r = _kabsch_rms(a, y)
+        res = (y - y.mean(axis=0)) - (a - a.mean(axis=0)) @ r.T
+        return bool(np.sqrt((res ** 2).sum(axis=1)).max() < self.opt.trunk_tol)
+
+    def _hypotheses(self, unit: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """Assignments (fragment per marker of ``unit``, -1 missing) consistent with the exact distances
+        and the rigid checks, with their cost; two or more markers matched, or one (a single marker)."""
+        out = []
+        k = unit.size
+        cur = np.full(k, -1, dtype=np.int64)
+
+        def rec(i, cost):
+            if i == k:
+                n = int((cur >= 0).sum())
+                if n >= 2 or (n == 1 and k == 1):
+                    out.append((cur.copy(), cost + _MISS * (k - n)))
+                return
+            a = unit[i]
+            ok = np.ones(self.c, dtype=bool)
+            extra = np.zeros(self.c)
+            for jj in range(i):
+                if cur[jj] >= 0:
+                    ok &= self.compat[a, unit[jj], :, cur[jj]]
+                    extra += self.cost[a, unit[jj], :, cur[jj]]
+            ok[cur[cur >= 0]] = False
+            for f in np.flatnonzero(ok):
+                cur[i] = f
+                asg = np.full(self.m, -1, dtype=np.int64)
+                asg[unit[:i + 1]] = cur[:i + 1]
+                if self._rigid_ok(asg, a):
+                    rec(i + 1, cost + float(extra[f]))
+            cur[i] = -1
+            rec(i + 1, cost)
+
+        rec(0, 0.0)
+        if k >= 2:  # one marker of the group seen: bounds only, as for a single marker
+            for i in range(k):
+                for f in range(self.c):
+                    cur = np.full(k, -1, dtype=np.int64)
+                    cur[i] = f
+                    out.append((cur, _MISS * (k - 1)))
+        out.sort(key=lambda h: h[1])
+        return out
+
+    def solve(self) -> np.ndarray:
+        tpl = self.tpl
+        units = [g for g in tpl.groups]
+        grouped = np.zeros(self.m, dtype=bool)
+        for g in units:
+            grouped[g] = True
+        units += [np.array([a]) for a in np.flatnonzero(~grouped)]
+        hyps = [self._hypotheses(u) for u in units]
+        self.units, self.hyps = units, hyps
+        asg = np.full(self.m, -1, dtype=np.int64)
+        self._dfs_units(asg, list(range(len(units))), 0.0)
+        if self.best is None:
+            return np.full(self.m, -1, dtype=np.int64)
+        return self.best
+
+    def _consistent(self, asg: np.ndarray, unit: np.ndarray, h: np.ndarray) -> bool:
+        used = asg[asg >= 0]
+        hv = h[h >= 0]
+        if np.isin(hv, used).any():
+            return False
+        placed = np.flatnonzero(asg >= 0)
+        if not placed.size:
+            return True
+        mk = unit[h >= 0]
+        return bool(self.compat[mk[:, None], placed[None, :], hv[:, None], asg[placed][None, :]].all())
+
+    def _dfs_units(self, asg: np.ndarray, todo: list[int], cost: float) -> None:
+        self.nodes += 1
+        if self.nodes > self.opt.max_nodes or self.best_cost <= self.floor:
+            return
+        if not todo:
+            if cost < self.best_cost:
+                self.best_cost, self.best = cost, asg.copy()
+            return
+        # Options still open for every remaining unit (consistent with what is placed).
+        opts = {}
+        bound = cost
+        for u in todo:
+            unit = self.units[u]
+            o = [(h, c) for h, c in self.hyps[u] if c + cost < self.best_cost and self._consistent(asg, unit, h)]
+            opts[u] = o
+            bound += o[0][1] if o else _MISS * unit.size
+        if bound >= self.best_cost:
+            return
+        # Largest unit first, then the fewest options.
+        u = min(todo, key=lambda v: (-self.units[v].size, len(opts[v])))
+        rest = [v for v in todo if v != u]
+        unit = self.units[u]
+        trunk = bool(self.tpl.upright[unit].any())
+        for h, c in opts[u]:
+            if cost + c >= self.best_cost:
+                break
+            asg[unit] = h
+            if trunk and not self._trunk_ok(asg):
+                asg[unit] = -1
+                continue
+            self._dfs_units(asg, rest, cost + c)
+            asg[unit] = -1
+            if self.nodes > self.opt.max_nodes or self.best_cost <= self.floor:
+                return
+        self._dfs_units(asg, rest, cost + _MISS * unit.size)
+
+
+class _State:
+    """Labelled positions, which piece carries each (frame, label), and the pieces of trajectories."""
+
+    def __init__(self, tracks: Markers, tpl: Template, opt: LabelOptions):
+        self.x = np.asarray(tracks.positions)
+        self.vis = np.isfinite(self.x).all(axis=-1)
+        self.tpl, self.opt = tpl, opt
+        n_f = self.x.shape[0]
+        m = tpl.rest.shape[0]
+        self.lp = np.full((n_f, m, 3), np.nan)
+        self.owner = np.full((n_f, m), -1, dtype=np.int64)
+        # Each label's neighbours for predictions: its segment's markers, then those of the adjacent
+        # segments (nearest at rest first), then two joints away if that leaves fewer than three.
+        rd = np.linalg.norm(tpl.rest[:, None] - tpl.rest[None], axis=-1)
+        key = np.where(tpl.hops <= 1, 0.0, np.where(tpl.hops <= 2, 10.0, 100.0)) + rd
+        np.fill_diagonal(key, np.inf)
+        k = min(6, max(m - 1, 1))
+        nb = np.argsort(key, axis=1)[:, :k]
+        self.neighbours = nb
+        # pieces: column, first frame, last frame (inclusive), label (-1), confidence, previous label
+        self.pieces: list[list] = []
+        for t in range(self.x.shape[1]):
+            fr = np.flatnonzero(self.vis[:, t])
+            if fr.size:
+                self.pieces.append([t, int(fr[0]), int(fr[-1]), -1, 0.0, -1])
+
+    def frames(self, p: int) -> np.ndarray:
+        col, s, e = self.pieces[p][:3]
+        return s + np.flatnonzero(self.vis[s:e + 1, col])
+
+    def set_label(self, p: int, a: int, conf: float) -> None:
+        col = self.pieces[p][0]
+        fr = self.frames(p)
+        self.lp[fr, a] = self.x[fr, col]
+        self.owner[fr, a] = p
+        self.pieces[p][3] = a
+        self.pieces[p][4] = conf
+
+    def clear(self, p: int) -> None:
+        a = self.pieces[p][3]
+        if a >= 0:
+            fr = self.frames(p)
+            self.lp[fr, a] = np.nan
+            self.owner[fr, a] = -1
+        self.pieces[p][3] = -1
+
+    def evaluate(self, p: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per label: the cost of giving piece ``p`` that label (inf: not acceptable), and whether any
+        evidence (exact distances or a prediction) bears on it."""
+        tpl, opt = self.tpl, self.opt
+        m = tpl.rest.shape[0]
+        col = self.pieces[p][0]
+        fr = self.frames(p)
+        free = ~(self.owner[fr] >= 0).any(axis=0)
+        cost = np.full(m, np.inf)
+        if not free.any():
+            return cost, np.zeros(m, bool)
+        if fr.size > opt.eval_frames:
+            fr_e = fr[np.linspace(0, fr.size - 1, opt.eval_frames).round().astype(np.int64)]
+        else:
+            fr_e = fr
+        xi = self.x[fr_e, col]  # (E, 3)
+        d = np.linalg.norm(self.lp[fr_e] - xi[:, None], axis=-1)  # (E, M) NaN where unlabelled
+        seen = np.isfinite(d)
+        # Exact evidence: per frame and candidate label, mean |d - D| over its visible segment partners.
+        ex = tpl.exact[None] & seen[:, None, :]  # (E, Ma, Mb)
+        n_ex = ex.sum(axis=2)
+        err = np.where(ex, np.abs(np.where(seen, d, 0.0)[:, None, :] - tpl.lo[None]), 0.0).sum(axis=2)
+        has_ex = (n_ex > 0).sum(axis=0) >= min(3, fr_e.size)
+        e_t = np.where(n_ex > 0, err / np.maximum(n_ex, 1), np.nan)
+        e_med = np.full(m, np.nan)
+        if has_ex.any():
+            e_med[has_ex] = np.nanmedian(e_t[:, has_ex], axis=0)
+        # Bounds: share of frames where some labelled marker is out of reach (or too close).
+        dd = np.where(seen, d, np.nan)[:, None, :]
+        with np.errstate(invalid="ignore"):
+            viol = np.fmax(tpl.lo[None] - dd, dd - tpl.hi[None])
+        viol = np.where(np.isnan(viol), -np.inf, viol).max(axis=2)
+        bad_frac = (viol > opt.tol_bound).mean(axis=0)
+        # Prediction from the label's neighbours, at both ends of the piece.
+        pr = self._prediction(fr[0], fr[-1], self.x[fr[0], col], self.x[fr[-1], col], free)
+        has_pr = np.isfinite(pr)
+        ok = free & (bad_frac < 0.05)
+        ok &= np.where(has_ex, e_med < opt.tol_exact, has_pr & (pr < 1.0))
+        ok &= ~(has_pr & (pr > 3.0))
+        if fr.size < opt.short_length:  # short pieces (stray ghosts mostly) need exact evidence
+            ok &= has_ex
+        c = (np.where(has_ex, (e_med / opt.tol_exact) ** 2, 2.0) + np.where(has_pr, 0.5 * pr ** 2, 2.0)
+             + 10.0 * bad_frac)
+        cost[ok] = c[ok]
+        # A long piece for a label not seen anywhere near, with no exact evidence: bounds alone.
+        if fr.size >= opt.seed_min_length:
+            alone = free & ~has_ex & ~has_pr & (bad_frac == 0) & ~ok
+            cost[alone] = 4.0
+        return cost, has_ex | has_pr
+
+    def _prediction(self, s: int, e: int, xs: np.ndarray, xe: np.ndarray, labels: np.ndarray) -> np.ndarray:
+        """Per label (NaN where none): distance from the piece's first (last) sample to where the label's
+        neighbours put it, moved rigidly from the label's last sample before (first after), in units of
+        the tolerance ``pred_tol`` (grown by ``pred_growth`` per frame of gap); the worse end."""
+        opt = self.opt
+        m = self.tpl.rest.shape[0]
+        out = np.full(m, np.nan)
+        labs = np.flatnonzero(labels)
+        if not labs.size:
+            return out
+        n_f = self.lp.shape[0]
+        for side in (0, 1):
+            if side == 0:
+                lo = max(0, s - opt.max_gap)
+                seg = self.owner[lo:s, labs] >= 0
+                if not seg.size:
+                    continue
+                has = seg.any(axis=0)
+                ref = lo + seg.shape[0] - 1 - np.argmax(seg[::-1], axis=0)
+                t, x = s, xs
+            else:
+                hi = min(n_f, e + 1 + opt.max_gap)
+                seg = self.owner[e + 1:hi, labs] >= 0
+                if not seg.size:
+                    continue
+                has = seg.any(axis=0)
+                ref = e + 1 + np.argmax(seg, axis=0)
+                t, x = e, xe
+            if not has.any():
+                continue
+            la, ref = labs[has], ref[has]
+            nb = self.neighbours[la]  # (L, K)
+            p_ref = self.lp[ref[:, None], nb]  # (L, K, 3)
+            p_now = self.lp[t, nb]  # (L, K, 3)
+            w = (np.isfinite(p_ref).all(axis=-1) & np.isfinite(p_now).all(axis=-1)).astype(float)
+            own = self.lp[ref, la]  # (L, 3)
+            gap = np.abs(t - ref)
+            pred = own.copy()  # without neighbours: the label stays where it was
+            enough = w.sum(axis=1) >= 3
+            if enough.any():
+                a_ = np.nan_to_num(p_ref[enough])
+                b_ = np.nan_to_num(p_now[enough])
+                ww = w[enough][..., None]
+                ca = (a_ * ww).sum(1) / ww.sum(1)
+                cb = (b_ * ww).sum(1) / ww.sum(1)
+                h = np.einsum("lki,lkj->lij", (a_ - ca[:, None]) * ww, b_ - cb[:, None])
+                u, _, vt = np.linalg.svd(h)
+                dsign = np.sign(np.linalg.det(u @ vt))
+                u[:, :, 2] *= dsign[:, None]
+                r = np.transpose(u @ vt, (0, 2, 1))
+                pred[enough] = cb + np.einsum("lij,lj->li", r, own[enough] - ca)
+            # Without three neighbours to carry it, only a loose reach check (a large value rejects,
+            # none supports).
+            tol = opt.pred_tol + opt.pred_growth * gap
+            reach = opt.pred_tol + opt.max_speed * gap / self._rate
+            raw = np.linalg.norm(x - pred, axis=-1)
+            dist = np.where(enough, raw / tol, np.where(raw > reach, 10.0, np.nan))
+            out[la] = np.fmax(out[la], dist)
+        return out
+
+    _rate = 120.0
+
+
+def _segment_errors(st: _State) -> np.ndarray:
+    """(F, M) mean exact-distance error of each labelled sample to its visible segment partners (NaN where
+    there is none)."""
+    tpl = st.tpl
+    lp = st.lp
+    n_f, m = lp.shape[:2]
+    out = np.full((n_f, m), np.nan)
+    for g in tpl.groups:
+        sub = lp[:, g]
+        d = np.linalg.norm(sub[:, :, None] - sub[:, None], axis=-1)
+        err = np.abs(d - tpl.lo[np.ix_(g, g)][None])
+        mask = np.isfinite(err) & ~np.eye(g.size, dtype=bool)[None]
+        n = mask.sum(axis=2)
+        with np.errstate(invalid="ignore"):
+            out[:, g] = np.where(n > 0, np.where(mask, err, 0.0).sum(axis=2) / np.maximum(n, 1), np.nan)
+    return out
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of the runs of True in a 1-D bool array."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+def _propagate(st: _State, order: list[int], counts: dict) -> None:
+    """Label the pieces ``order`` (longest first), pass after pass while labels are added: a piece is
+    evaluated again only once a piece near it in time has been labelled."""
+    opt = st.opt
+    for min_len in (opt.short_length, opt.min_length):  # long pieces settle first, then short ones
+        _passes(st, [p for p in order if st.pieces[p][3] < 0 and st.frames(p).size >= min_len], counts)
+
+
+def _passes(st: _State, pending: list[int], counts: dict) -> None:
+    opt = st.opt
+    dirty = set(pending)
+    for _pass in range(8):
+        changed = []
+        for p in pending:
+            if st.pieces[p][3] >= 0 or p not in dirty:
+                continue
+            dirty.discard(p)
+            cost, _evidence = st.evaluate(p)
+            fin = np.isfinite(cost)
+            if not fin.any():
+                continue
+            o = np.argsort(cost)
+            best = int(o[0])
+            second = float(cost[o[1]]) if o.size > 1 else np.inf
+            if second - cost[best] < opt.margin:
+                continue  # two labels fit about as well: leave it for now
+            conf = 1.0 if not np.isfinite(second) else float(min(1.0, (second - cost[best]) / 4.0))
+            st.set_label(p, best, conf)
+            changed.append(p)
+            if st.pieces[p][5] >= 0 and st.pieces[p][5] != best:
+                counts["swaps_repaired"] += 1
+        if not changed:
+            break
+        # Pieces within max_gap of a newly labelled piece get another look.
+        lo = np.array([st.pieces[p][1] for p in changed]) - opt.max_gap
+        hi = np.array([st.pieces[p][2] for p in changed]) + opt.max_gap
+        pending = [p for p in pending if st.pieces[p][3] < 0]
+        for p in pending:
+            s, e = st.pieces[p][1], st.pieces[p][2]
+            if ((s <= hi) & (e >= lo)).any():
+                dirty.add(p)
+
+
+def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton, *,
+                       options: LabelOptions | None = None) -> tuple[Markers, dict]:
+    """Label the trajectories ``tracks`` (metres, e.g. from `track`) with ``markerset`` on ``skeleton``.
+
+    Returns (Markers named as the marker set, in its order, NaN where no trajectory carries the label;
+    residuals from ``tracks``; filled None) and an info dict (see the module docstring)."""
+    opt = options or LabelOptions()
+    tpl = make_template(markerset, skeleton)
+    m = len(markerset)
+    st = _State(tracks, tpl, opt)
+    st._rate = tracks.rate
+    n_f, n_t = st.vis.shape
+    counts = {"swaps_repaired": 0}
+    lengths = st.vis.sum(axis=0)
+    seed_frame = -1
+    if n_t and n_f:
+        long_vis = st.vis & (lengths >= opt.seed_min_length)[None]
+        seen = long_vis.sum(axis=1)
+        need = int(np.ceil(opt.seed_fraction * m))
+        hit = np.flatnonzero(seen >= need)
+        f0 = int(hit[0]) if hit.size else int(np.argmax(seen))
+        w = slice(f0, min(n_f, f0 + opt.seed_frames))
+        share = long_vis[w].mean(axis=0)
+        cand = np.flatnonzero(share >= 0.8)
+        if cand.size >= 3:
+            seed_frame = f0
+            x = np.where(st.vis[w][:, cand, None], st.x[w][:, cand], np.nan)
+            asg = _Seed(tpl, opt, x).solve()
+            col_piece = {pc[0]: k for k, pc in enumerate(st.pieces)}
+            for a in np.flatnonzero(asg >= 0):
+                st.set_label(col_piece[int(cand[asg[a]])], int(a), 1.0)
+    # Forward in time from the seed, then backward before it (a label's last samples predict the next).
+    f_seed = max(seed_frame, 0)
+    order = sorted(range(len(st.pieces)), key=lambda p: (st.pieces[p][1] < f_seed,
+                                                         st.pieces[p][1] if st.pieces[p][1] >= f_seed
+                                                         else -st.pieces[p][2]))
+    _propagate(st, order, counts)
+    # Swap repair: split pieces at runs of inconsistent samples and label the pieces again.
+    for _round in range(3):
+        err = _segment_errors(st)
+        bad = err > opt.tol_exact
+        new_pieces = []
+        for p in range(len(st.pieces)):
+            col, s, e, a = st.pieces[p][:4]
+            if a < 0:
+                continue
+            fr = st.frames(p)
+            b = bad[fr, a]
+            runs = [(i, j) for i, j in _runs(b) if j - i >= opt.swap_min_frames]
+            if not runs:
+                continue
+            cuts = sorted({int(fr[i]) for i, _ in runs} | {int(fr[j]) for _, j in runs if j < fr.size})
+            st.clear(p)
+            bounds = [s] + cuts + [e + 1]
+            first = True
+            for lo_f, hi_f in zip(bounds[:-1], bounds[1:], strict=True):
+                if hi_f <= lo_f:
+                    continue
+                if first:
+                    st.pieces[p][1], st.pieces[p][2], st.pieces[p][5] = lo_f, hi_f - 1, a
+                    new_pieces.append(p)
+                    first = False
+                else:
+                    st.pieces.append([col, lo_f, hi_f - 1, -1, 0.0, a])
+                    new_pieces.append(len(st.pieces) - 1)
+        if not new_pieces:
+            break
+        new_pieces.sort(key=lambda p: st.pieces[p][1])
+        _propagate(st, new_pieces, counts)
+    # Output.
+    res_in = tracks.residuals
+    res = np.full((n_f, m), np.nan)
+    conf_num = np.zeros(m)
+    conf_den = np.zeros(m)
+    used = set()
+    for pc in st.pieces:
+        col, s, e, a, conf = pc[:5]
+        if a < 0:
+            continue
+        used.add(col)
+        fr = s + np.flatnonzero(st.vis[s:e + 1, col])
+        if res_in is not None:
+            res[fr, a] = res_in[fr, col]
+        conf_num[a] += conf * fr.size
+        conf_den[a] += fr.size
+    labelled = np.isfinite(st.lp).all(axis=-1)
+    total = int(st.vis.sum())
+    info = {
+        "confidence": {markerset.names[a]: (float(conf_num[a] / conf_den[a]) if conf_den[a] else 0.0)
+                       for a in range(m)},
+        "trajectories": int(n_t),
+        "used": len(used),
+        "unlabelled": int(n_t - len(used)),
+        "unlabelled_samples": int(total - labelled.sum()),
+        "swaps_repaired": int(counts["swaps_repaired"]),
+        "seed_frame": int(seed_frame),
+        "labelled_fraction": float(labelled.sum() / total) if total else 0.0,
+    }
+    out = Markers(markerset.names, st.lp, tracks.rate, frames=tracks.frames, times=tracks.times,
+                  residuals=res)
+    return out, info

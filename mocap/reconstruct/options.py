@@ -1,0 +1,55 @@
+"""`ReconstructOptions`: every setting of the reconstruct stage (the command line's options and
+``session.toml``'s ``[reconstruct]`` table map onto its fields by name)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mocap.errors import UsageError
+
+__all__ = ["ReconstructOptions"]
+
+
+@dataclass(frozen=True)
+class ReconstructOptions:
+    """Thresholds in pixels (raw image), gaps in frames.
+
+    min_cameras: cameras a point of unlabelled blobs needs (at least 2; 3 rejects most wrong pairings);
+    epipolar_px: symmetric epipolar distance allowed for a candidate pair; reprojection_px: distance from
+    a pair's projection at which a third view supports it; outlier_px: a view off by more than this is
+    dropped and the point re-solved (if enough cameras remain); max_residual_px: points with a larger RMS
+    reprojection error are rejected; iterations: Gauss-Newton steps; passes: correspondence passes (the
+    detections left unused by one are matched again); labelled_min_cameras: cameras a labelled point needs;
+    max_spline_gap: longest gap (frames) filled by a cubic spline; max_rigid_gap: longest gap filled from
+    the other markers of its segment (0: the gap filler's default); fill_gaps: fill gaps at all."""
+
+    min_cameras: int = 3
+    epipolar_px: float = 2.0
+    reprojection_px: float = 2.0
+    outlier_px: float = 1.0
+    max_residual_px: float = 1.5
+    iterations: int = 3
+    passes: int = 2
+    labelled_min_cameras: int = 2
+    max_spline_gap: int = 10
+    max_rigid_gap: int = 0
+    fill_gaps: bool = True
+
+    def validate(self) -> None:
+        if not 2 <= self.min_cameras <= 64:
+            raise UsageError(f"min_cameras must be between 2 and 64, not {self.min_cameras}")
+        if not 2 <= self.labelled_min_cameras <= 64:
+            raise UsageError("labelled_min_cameras must be between 2 and 64, not "
+                             f"{self.labelled_min_cameras}")
+        for name in ("epipolar_px", "reprojection_px", "outlier_px", "max_residual_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0 < v < 1e6):
+                raise UsageError(f"{name} must be a positive number of pixels, not {v!r}")
+        if not 0 <= self.iterations <= 50:
+            raise UsageError(f"iterations must be between 0 and 50, not {self.iterations}")
+        if not 1 <= self.passes <= 10:
+            raise UsageError(f"passes must be between 1 and 10, not {self.passes}")
+        if self.max_spline_gap < 0:
+            raise UsageError(f"max_spline_gap must be >= 0 frames, not {self.max_spline_gap}")
+        if self.max_rigid_gap < 0:
+            raise UsageError(f"max_rigid_gap must be >= 0 frames, not {self.max_rigid_gap}")

@@ -1,0 +1,240 @@
+"""Batched multi-view triangulation: linear least squares on undistorted normalised coordinates, then
+Gauss-Newton on the pixel reprojection error, with cameras whose ray disagrees dropped and the point
+re-solved. Everything is vectorised over all points of all frames (loops only over cameras and iterations).
+
+A point has at most one view per camera, so the views are held densely: ``xn`` (P, C, 2) undistorted
+normalised coordinates (x_cam / z_cam, y_cam / z_cam; see `undistort_detections`) and a (P, C) mask
+(`to_dense` scatters flat observations into it). World: metres, Z-up; errors in pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.camera_model import undistort_points
+from mocap.cameras import CameraRig
+
+__all__ = ["TriangulationResult", "undistort_detections", "triangulate_dense", "to_dense",
+           "camera_offsets", "reprojection_errors"]
+
+
+@dataclass(frozen=True, eq=False)
+class TriangulationResult:
+    """xyz (P, 3) metres (NaN where fewer than 2 cameras remain); residual (P,) RMS reprojection error in
+    pixels over the cameras used; n_cameras (P,) cameras used; used (P, C) bool per view (False: not seen,
+    dropped as an outlier, or its point failed); error (P, C) reprojection error of each view, px."""
+
+    xyz: np.ndarray
+    residual: np.ndarray
+    n_cameras: np.ndarray
+    used: np.ndarray
+    error: np.ndarray
+
+
+def camera_offsets(camera: np.ndarray, n_cameras: int):
+    """(order, offsets): ``order`` sorts observations by camera (stable), camera c's are
+    ``order[offsets[c]:offsets[c + 1]]``."""
+    order = np.argsort(camera, kind="stable")
+    offsets = np.searchsorted(camera[order], np.arange(n_cameras + 1))
+    return order, offsets
+
+
+def undistort_detections(rig: CameraRig, camera, xy) -> np.ndarray:
+    """(N, 2) undistorted normalised coordinates of raw pixels ``xy`` (N, 2) seen by cameras ``camera``
+    (N,)."""
+    camera = np.asarray(camera, np.int64)
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    out = np.empty_like(xy)
+    order, off = camera_offsets(camera, rig.n_cameras)
+    for c in range(rig.n_cameras):  # a loop over cameras, each vectorised
+        idx = order[off[c]:off[c + 1]]
+        if idx.size:
+            out[idx] = undistort_points(rig, c, xy[idx])
+    return out
+
+
+def _solve3(M: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Solve the (P, 3, 3) symmetric systems M x = r (P, 3) by cofactors; NaN where singular."""
+    a, b, c = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
+    d, e, f = M[:, 1, 1], M[:, 1, 2], M[:, 2, 2]
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    D = a * f - c * c
+    E = b * c - a * e
+    F = a * d - b * b
+    det = a * A + b * B + c * C
+    scale = np.maximum(np.abs(M).reshape(-1, 9).max(axis=1), 1e-300) ** 3
+    ok = np.abs(det) > 1e-12 * scale
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), np.nan)
+    x = (A * r[:, 0] + B * r[:, 1] + C * r[:, 2]) * inv
+    y = (B * r[:, 0] + D * r[:, 1] + E * r[:, 2]) * inv
+    z = (C * r[:, 0] + E * r[:, 1] + F * r[:, 2]) * inv
+    return np.stack([x, y, z], axis=1)
+
+
+def _normal_equations(rows, rhs):
+    """Per point: M = sum over views of rows rows^T, r = sum of rows * rhs. rows: 3 lists (one per unknown)
+    of (P, k) arrays (k views x equations, already weighted), rhs (P, k). Returns M (P, 3, 3), r (P, 3)."""
+    P = rhs.shape[0]
+    M = np.empty((P, 3, 3))
+    r = np.empty((P, 3))
+    for i in range(3):  # 6 distinct entries and 3 right-hand sides
+        for j in range(i, 3):
+            M[:, i, j] = M[:, j, i] = np.einsum("pk,pk->p", rows[i], rows[j])
+        r[:, i] = np.einsum("pk,pk->p", rows[i], rhs)
+    return M, r
+
+
+class _Cams:
+    """Per-camera parameters as (C,) arrays that broadcast against (P, C) views."""
+
+    def __init__(self, rig: CameraRig):
+        self.rig = rig
+        self.R = np.asarray(rig.R, np.float64)
+        self.t = np.asarray(rig.tvec, np.float64)
+        self.fx, self.fy = rig.K[:, 0, 0], rig.K[:, 1, 1]
+        C = self.R.shape[0]
+        # X @ W + b gives the camera coordinates of all cameras at once, x of every camera first
+        self._W = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(3 * C, 3).T)
+        self._b = self.t.T.reshape(-1)
+
+    def to_camera(self, X):
+        """Camera coordinates (3 arrays (P, C)) of world points X (P, 3)."""
+        C = self.R.shape[0]
+        xc = np.ascontiguousarray(X) @ self._W
+        xc += self._b
+        return xc[:, :C], xc[:, C:2 * C], xc[:, 2 * C:]
+
+    def pixels(self, x, y):
+        """(P, C, 2) raw pixels of undistorted normalised coordinates (x, y), each (P, C)."""
+        d = self.rig.dist
+        k1, k2, p1, p2, k3 = d[:, 0], d[:, 1], d[:, 2], d[:, 3], d[:, 4]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xy2 = 2.0 * x * y
+        xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2
+        K = self.rig.K
+        return np.stack([K[:, 0, 0] * xd + K[:, 0, 1] * yd + K[:, 0, 2], K[:, 1, 1] * yd + K[:, 1, 2]], -1)
+
+
+def _linear(cams: _Cams, xn, w):
+    """Linear least squares per point: x (R2 X + t2) = R0 X + t0, y (R2 X + t2) = R1 X + t1 over the
+    cameras with weight ``w`` (P, C) (0: not seen)."""
+    R, t = cams.R, cams.t
+    x, y = xn[..., 0], xn[..., 1]
+    rows = [np.concatenate([(x * R[:, 2, i] - R[:, 0, i]) * w, (y * R[:, 2, i] - R[:, 1, i]) * w], axis=1)
+            for i in range(3)]
+    rhs = np.concatenate([(t[:, 0] - x * t[:, 2]) * w, (t[:, 1] - y * t[:, 2]) * w], axis=1)
+    M, r = _normal_equations(rows, rhs)
+    return _solve3(M, r)
+
+
+def _gauss_newton(cams: _Cams, xn, w, X, iterations: int):
+    """Gauss-Newton steps on the reprojection error in f-scaled normalised coordinates (pixels, up to the
+    lens distortion's local scale), weights ``w`` (P, C)."""
+    R = cams.R
+    for _ in range(iterations):
+        xc, yc, zc = cams.to_camera(X)
+        zs = np.where(np.abs(zc) > 1e-9, zc, 1e-9)
+        u, v = xc / zs, yc / zs
+        s0, s1 = cams.fx * w / zs, cams.fy * w / zs
+        rows = [np.concatenate([(R[:, 0, i] - u * R[:, 2, i]) * s0, (R[:, 1, i] - v * R[:, 2, i]) * s1], 1)
+                for i in range(3)]
+        e = np.concatenate([(u - xn[..., 0]) * (cams.fx * w), (v - xn[..., 1]) * (cams.fy * w)], axis=1)
+        M, r = _normal_equations(rows, e)
+        step = _solve3(M, r)
+        X = X - np.where(np.isfinite(step), step, 0.0)
+    return X
+
+
+def reprojection_errors(cams: _Cams, X, xy) -> np.ndarray:
+    """(P, C) distance in raw pixels between the observations ``xy`` (P, C, 2) and the projections of the
+    points X (P, 3) (full distortion model); inf behind a camera."""
+    xc, yc, zc = cams.to_camera(X)
+    zs = np.where(zc > 1e-9, zc, 1e-9)
+    uv = cams.pixels(xc / zs, yc / zs)
+    err = np.hypot(uv[..., 0] - xy[..., 0], uv[..., 1] - xy[..., 1])
+    return np.where(zc > 1e-9, err, np.inf)
+
+
+def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 3, outlier_px: float = 2.0,
+                      min_cameras: int = 2, max_drops: int = 2) -> TriangulationResult:
+    """Triangulate P points from their views in a dense layout: ``xn`` (P, C, 2) undistorted normalised
+    coordinates (anything where not seen), ``seen`` (P, C) bool; ``xy`` (P, C, 2) raw pixels for the
+    residuals (default: ``xn`` distorted again).
+
+    Linear least squares, ``iterations`` Gauss-Newton steps; then, up to ``max_drops`` rounds, each point
+    whose worst view is off by more than ``outlier_px`` pixels and that keeps at least ``min_cameras``
+    cameras without it drops that view and is re-solved. Points with fewer than 2 cameras get NaN.
+    Returns a `TriangulationResult` whose ``used`` and ``error`` are (P, C)."""
+    cams = _Cams(rig)
+    seen = np.asarray(seen, bool)
+    xn = np.where(seen[..., None], np.asarray(xn, np.float64), 0.0)
+    xy = cams.pixels(xn[..., 0], xn[..., 1]) if xy is None else np.asarray(xy, np.float64)
+    min_cameras = max(2, int(min_cameras))
+    used = seen.copy()
+    X = _gauss_newton(cams, xn, used.astype(np.float64), _linear(cams, xn, used.astype(np.float64)),
+                      iterations)
+    err = reprojection_errors(cams, X, xy)
+    P = X.shape[0]
+    for _ in range(max_drops):
+        e = np.where(used, err, -1.0)
+        worst = e.argmax(axis=1)
+        ncam = used.sum(axis=1)
+        bad = np.flatnonzero((e[np.arange(P), worst] > outlier_px) & (ncam > min_cameras))
+        if bad.size == 0:
+            break
+        used[bad, worst[bad]] = False
+        w = used[bad].astype(np.float64)
+        Xb = _gauss_newton(cams, xn[bad], w, _linear(cams, xn[bad], w), iterations)
+        X[bad] = Xb
+        err[bad] = reprojection_errors(cams, Xb, xy[bad])
+    ncam = used.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        residual = np.sqrt(np.where(used, err, 0.0).__pow__(2).sum(axis=1) / ncam)
+    bad_pt = (ncam < 2) | ~np.isfinite(X).all(axis=1) | ~np.isfinite(residual)
+    X[bad_pt] = np.nan
+    residual[bad_pt] = np.nan
+    used &= ~bad_pt[:, None]
+    return TriangulationResult(X, residual, np.where(bad_pt, 0, ncam).astype(np.int64), used, err)
+
+
+def to_dense(point, camera, values, n_points: int, n_cameras: int):
+    """Scatter per-observation ``values`` (K, ...) into (n_points, n_cameras, ...) with a (n_points,
+    n_cameras) mask; where a point has two observations in one camera the first is kept."""
+    point = np.asarray(point, np.int64)
+    camera = np.asarray(camera, np.int64)
+    values = np.asarray(values)
+    key = point * n_cameras + camera
+    uniq, first = np.unique(key, return_index=True)
+    out = np.zeros((n_points * n_cameras,) + values.shape[1:], values.dtype)
+    out[uniq] = values[first]
+    mask = np.zeros(n_points * n_cameras, bool)
+    mask[uniq] = True
+    return out.reshape((n_points, n_cameras) + values.shape[1:]), mask.reshape(n_points, n_cameras)
+
+
+def triangulate_labelled(rig: CameraRig, frame, camera, label, xy, xn, n_frames: int, n_labels: int, *,
+                         min_cameras: int = 2, outlier_px: float = 1.0, iterations: int = 3):
+    """Triangulate labelled detections: one point per (frame, label) seen by at least ``min_cameras``
+    cameras (a second detection of a label in one camera and frame is ignored; label -1 is skipped).
+
+    Returns (frame (P,), label (P,), `TriangulationResult`, views (P, C) detection rows, -1 where none),
+    points sorted by frame then label."""
+    frame = np.asarray(frame, np.int64)
+    label = np.asarray(label, np.int64)
+    rows = np.flatnonzero(label >= 0)
+    key = frame[rows] * n_labels + label[rows]
+    uk, inv = np.unique(key, return_inverse=True)
+    V, seen = to_dense(inv, np.asarray(camera)[rows], rows, uk.size, rig.n_cameras)
+    ok = seen.sum(axis=1) >= max(2, min_cameras)
+    V, seen, uk = V[ok], seen[ok], uk[ok]
+    V = np.where(seen, V, -1)
+    Vi = np.maximum(V, 0)
+    res = triangulate_dense(rig, np.asarray(xn)[Vi], seen, xy=np.asarray(xy)[Vi], iterations=iterations,
+                            outlier_px=outlier_px, min_cameras=min_cameras)
+    return uk // n_labels, uk % n_labels, res, np.where(res.used, V, -1)

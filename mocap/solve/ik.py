@@ -1,0 +1,605 @@
+"""Batched Levenberg-Marquardt inverse kinematics in JAX (float64), with the analytic geometric Jacobian.
+
+Per frame, weighted nonlinear least squares over the skeleton's free parameters:
+
+- a joint with three rotation channels: a world-frame rotation-vector increment delta (three
+  parameters) around the current estimate, applied as ``R_j_world <- exp(delta) R_j_world``; no pose
+  is singular. The derivative of a marker x below joint j (position p_j) is ``-[x - p_j]_x``;
+- a joint with one or two rotation channels keeps its BVH layout: the first of two axes turns in the
+  parent's frame (``R <- R(d a, first) R``), the last one in the joint's own frame
+  (``R <- R R(d b, last)``), so ``R = R(a, first) R(b, last)`` stays on its manifold;
+  the derivative is ``axis_world x (x - p_j)``;
+- position channels: the local position along each listed axis; derivative ``R_parent e_axis``.
+
+Residuals: every visible marker (weights from the marker set; NaN = missing, weight 0), with a Cauchy
+robust loss (IRLS weights ``1 / (1 + |r|^2 / c^2)``) so a marker that jumps does not drag the segment;
+a weak prior on every non-root joint's rotation (splits an unobservable twist evenly between joints,
+e.g. two spine joints of which one carries no marker); optional soft joint limits (a penalty on the
+anatomical angles outside their range) and an optional temporal prior (towards a smoothed pose).
+
+Speed: the normal equations (D x D, D the number of parameters) are formed from the analytic Jacobian and
+solved per frame by Cholesky; frames are batched with ``vmap`` in chunks of fixed size (one compiled
+solver per model and chunk size, cached by ``jax``'s persistent compilation cache across runs). Each
+call runs a given number of iterations; the driver (`solve_frames`) re-runs only the frames that have
+not converged, so a take costs what its typical frame needs, not what its slowest frame needs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from mocap.skeleton import ROTATION_CHANNELS, Skeleton
+
+__all__ = ["IKModel", "IKOptions", "IKResult", "JointLimits", "build_model", "solve_frames",
+           "marker_positions"]
+
+KIND_WORLD, KIND_PARENT, KIND_OWN, KIND_TRANS, KIND_NONE = 0, 1, 2, 3, 4
+_FILE_TO_LIBRARY = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 0.0, 1.0), "Z": (0.0, -1.0, 0.0)}
+_SAME = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+
+
+@dataclass(frozen=True, eq=False)
+class JointLimits:
+    """Soft limits on each joint's anatomical angles: its local rotation is the intrinsic Euler product
+    of ``signs[j, k] * angle_k`` about ``orders[j][k]`` (library axes); ``lower`` / ``upper`` (J, 3) radians.
+    A joint whose bounds are all +-inf (or that is absent from ``limited``) is not limited."""
+
+    orders: tuple[str, ...]
+    signs: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def __post_init__(self):
+        for name in ("signs", "lower", "upper"):
+            a = np.array(getattr(self, name), dtype=np.float64).reshape(-1, 3)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        if not (len(self.orders) == self.signs.shape[0] == self.lower.shape[0] == self.upper.shape[0]):
+            raise ValueError("joint limits: orders, signs, lower and upper disagree in length")
+        for o in self.orders:
+            if sorted(o.upper()) != ["X", "Y", "Z"]:
+                raise ValueError(f"joint limits: order {o!r} is not a permutation of XYZ")
+
+
+@dataclass(frozen=True)
+class IKOptions:
+    """Solver settings (lengths in metres, angles in radians).
+
+    robust_scale: Cauchy scale c of the marker residuals (inf: plain least squares).
+    rest_prior: weight (m / rad) of the prior pulling each non-root joint's rotation to the rest pose.
+    limit_weight: weight (m / rad) of the soft joint-limit penalty (used when limits are given).
+    smooth_weight / smooth_translation_weight: weights (m / rad, dimensionless) of the temporal prior
+    towards the reference pose (`solve_frames`' ``reference``), 0 when none.
+    first_iterations: iterations every frame gets; then frames that have not converged get
+    ``more_iterations`` at a time, up to ``max_iterations`` in all.
+    move_tol: converged when an accepted step moves the markers by less than this (m, RMS over the
+    weighted markers, from the linearisation);
+    x_tol: or when its largest component is below this (rad or m).
+    chunk: frames per compiled batch (takes shorter than that use a power-of-two bucket).
+    """
+
+    robust_scale: float = 0.03
+    rest_prior: float = 3e-3
+    limit_weight: float = 0.1
+    smooth_weight: float = 0.0
+    smooth_translation_weight: float = 0.0
+    first_iterations: int = 5
+    more_iterations: int = 8
+    max_iterations: int = 60
+    move_tol: float = 1e-5
+    x_tol: float = 1e-8
+    chunk: int = 512
+    small_chunk: int = 64
+
+
+@dataclass(frozen=True, eq=False)
+class IKModel:
+    """Static description of one skeleton + marker set problem (numpy arrays; hashed by identity).
+
+    marker_joints (M,), marker_offsets (M, 3) metres in the joint frame, marker_weights (M,);
+    dof_joint / dof_kind / dof_slot (D,), dof_axis (D, 3); subtree (M, D): 1 where the parameter moves
+    the marker; limits or None."""
+
+    skeleton: Skeleton
+    marker_joints: np.ndarray
+    marker_offsets: np.ndarray
+    marker_weights: np.ndarray
+    dof_joint: np.ndarray
+    dof_kind: np.ndarray
+    dof_slot: np.ndarray
+    dof_axis: np.ndarray
+    subtree: np.ndarray
+    limits: JointLimits | None = None
+    key: tuple = field(default=())
+
+    @property
+    def n_dofs(self) -> int:
+        return int(self.dof_joint.size)
+
+    @property
+    def n_markers(self) -> int:
+        return int(self.marker_joints.size)
+
+
+def channel_axes(skeleton: Skeleton, j: int) -> np.ndarray:
+    """(K, 3) unit axes (library frame) of joint j's rotation channels in file order. The channel layout
+    applies in the BVH file's frame: for a Z-up skeleton that is its Y-up file (file X, Y, Z are library
+    X, Z, -Y); for a Y-up skeleton the axes are the named ones."""
+    table = _FILE_TO_LIBRARY if skeleton.up == "z" else _SAME
+    return np.array([table[c[0]] for c in skeleton.channels[j] if c in ROTATION_CHANNELS],
+                    dtype=np.float64).reshape(-1, 3)
+
+
+def _ancestors(parents: np.ndarray) -> np.ndarray:
+    """(J, J) bool: a[i, j] is True where j is i or an ancestor of i."""
+    n = parents.size
+    a = np.eye(n, dtype=bool)
+    for i in range(n):
+        if parents[i] >= 0:
+            a[i] |= a[parents[i]]
+    return a
+
+
+def build_model(skeleton: Skeleton, marker_joints, marker_offsets, marker_weights=None,
+                limits: JointLimits | None = None) -> IKModel:
+    """The IK problem for ``skeleton`` (metres) and markers on joints ``marker_joints`` (M,) at
+    ``marker_offsets`` (M, 3). A joint whose subtree carries no marker gets no parameter (it keeps its
+    initial rotation); so does a marker-less joint whose every child has position channels (a trajectory
+    node: the children's own channels already give the freedom)."""
+    mj = np.asarray(marker_joints, np.int64).reshape(-1)
+    off = np.asarray(marker_offsets, np.float64).reshape(-1, 3)
+    w = np.ones(mj.size) if marker_weights is None else np.asarray(marker_weights, np.float64).reshape(-1)
+    par = skeleton.parents
+    anc = _ancestors(par)  # anc[i, j]: j is i or above i
+    moves = anc[mj]  # (M, J): joint j moves marker m
+    has_markers_below = moves.any(axis=0)
+    own = np.zeros(skeleton.n_joints, bool)
+    own[mj] = True
+    children = [np.flatnonzero(par == j) for j in range(skeleton.n_joints)]
+    pos_index = {int(j): i for i, j in enumerate(skeleton.position_joints)}
+    dj, dk, ds, da = [], [], [], []
+    for j in range(skeleton.n_joints):
+        if not has_markers_below[j]:
+            continue
+        kids = children[j]
+        if not own[j] and kids.size and all(skeleton.position_axes(int(c)) for c in kids) \
+                and all(len(skeleton.position_axes(int(c))) == 3 for c in kids):
+            continue
+        axes = list(channel_axes(skeleton, j))
+        if len(axes) == 3:
+            kinds = [KIND_WORLD] * 3
+            axes = list(np.eye(3))
+        elif len(axes) == 2:
+            kinds = [KIND_PARENT, KIND_OWN]
+        else:
+            kinds = [KIND_OWN] * len(axes)
+        for s, (k, a) in enumerate(zip(kinds, axes, strict=True)):
+            dj.append(j)
+            dk.append(k)
+            ds.append(s)
+            da.append(a)
+        for c in skeleton.position_axes(j):
+            dj.append(j)
+            dk.append(KIND_TRANS)
+            ds.append(pos_index[j] * 3 + c)
+            da.append(np.eye(3)[c])
+    dj = np.array(dj, np.int64)
+    subtree = moves[:, dj].astype(np.float64) if dj.size else np.zeros((mj.size, 0))
+    key = (skeleton.names, par.tobytes(), skeleton.offsets.tobytes(), tuple(skeleton.channels), mj.tobytes(),
+           off.tobytes(), w.tobytes(), None if limits is None else
+           (limits.orders, limits.signs.tobytes(), limits.lower.tobytes(), limits.upper.tobytes()))
+    return IKModel(skeleton, mj, off, w, dj, np.array(dk, np.int64), np.array(ds, np.int64),
+                   np.array(da, np.float64).reshape(-1, 3), subtree, limits, key)
+
+
+def marker_positions(skeleton: Skeleton, marker_joints, marker_offsets, rotations, positions) -> np.ndarray:
+    """(F, M, 3) world marker positions (numpy) of a motion given as local rotations and positions."""
+    from mocap.kinematics import forward_kinematics
+    from mocap.rotations import quat_apply
+
+    wq, wp = forward_kinematics(skeleton, rotations, positions)
+    return wp[:, marker_joints] + quat_apply(wq[:, marker_joints], np.asarray(marker_offsets))
+
+
+# ------------------------------------------------------------------------------------------- the kernel
+
+
+def _kernel(model: IKModel, opts: IKOptions, use_smooth: bool):
+    """The per-chunk solver: f(q (B,J,4), t (B,P,3), obs (B,M,3), w (B,M), qref, tref, n_iter, lam)."""
+    jax = _build(model, opts, use_smooth)
+    return jax["jit"]
+
+
+def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
+    """The kernel's pieces (single-frame functions) and the jitted batched solver."""
+    from mocap._jax import configure_jax
+
+    jax = configure_jax()
+    import jax.numpy as jnp
+
+    from mocap.kinematics import forward_kinematics
+    from mocap.rotations import quat_apply, quat_conj, quat_from_rotvec, quat_mul, quat_to_euler, quat_to_rotvec
+
+    sk = model.skeleton
+    J, D = sk.n_joints, model.n_dofs
+    P = len(sk.position_joints)
+    mj = jnp.asarray(model.marker_joints)
+    off = jnp.asarray(model.marker_offsets)
+    subtree = jnp.asarray(model.subtree)
+    dof_joint = jnp.asarray(model.dof_joint)
+    kind = model.dof_kind
+    axis = jnp.asarray(model.dof_axis)
+    parent_or_self = np.where(sk.parents >= 0, sk.parents, J)  # J: the identity (world) for roots
+    dof_parent = jnp.asarray(parent_or_self[model.dof_joint])
+    is_rot = jnp.asarray(kind != KIND_TRANS)
+    k_world = jnp.asarray(kind == KIND_WORLD)
+    k_own = jnp.asarray(kind == KIND_OWN)
+    c2 = float(opts.robust_scale) ** 2
+    robust = np.isfinite(c2)
+
+    # Per-joint slots (3 rotation slots each) for the update and the per-joint priors.
+    rot = kind != KIND_TRANS
+    slot_kind = np.full((J, 3), KIND_NONE, np.int64)
+    slot_axis = np.zeros((J, 3, 3))
+    slot_dof = np.full((J, 3), D, np.int64)  # D: a dummy column
+    slot_kind[model.dof_joint[rot], model.dof_slot[rot]] = kind[rot]
+    slot_axis[model.dof_joint[rot], model.dof_slot[rot]] = model.dof_axis[rot]
+    slot_dof[model.dof_joint[rot], model.dof_slot[rot]] = np.flatnonzero(rot)
+    s_world = jnp.asarray(slot_kind == KIND_WORLD, dtype=jnp.float64)[..., None]
+    s_parent = jnp.asarray(slot_kind == KIND_PARENT, dtype=jnp.float64)[..., None]
+    s_own = jnp.asarray(slot_kind == KIND_OWN, dtype=jnp.float64)[..., None]
+    s_axis = jnp.asarray(slot_axis)
+    joint_free = (slot_kind != KIND_NONE).any(axis=1)
+    # Translation parameters: index into the flattened (P*3,) positions.
+    trans = np.flatnonzero(kind == KIND_TRANS)
+    trans_slot = jnp.asarray(model.dof_slot[trans])
+    trans_dof = jnp.asarray(trans)
+
+    prior_w = np.where((sk.parents >= 0) & joint_free, float(opts.rest_prior), 0.0)
+    prior_w = jnp.asarray(prior_w)[:, None]
+    smooth_w = jnp.asarray(np.where(joint_free, float(opts.smooth_weight), 0.0))[:, None]
+    lim = model.limits
+    if lim is not None:
+        lo = np.where(joint_free[:, None], lim.lower, -np.inf)
+        hi = np.where(joint_free[:, None], lim.upper, np.inf)
+        limited = np.isfinite(lo) | np.isfinite(hi)
+        use_limits = bool(limited.any())
+        groups: dict[str, list[int]] = {}
+        for j, o in enumerate(lim.orders):
+            groups.setdefault(o.upper(), []).append(j)
+        group_list = [(o, np.array(js)) for o, js in groups.items()]
+        gather_back = np.argsort(np.concatenate([js for _, js in group_list]))
+        lo_j = jnp.asarray(np.where(np.isfinite(lo), lo, -1e9))
+        hi_j = jnp.asarray(np.where(np.isfinite(hi), hi, 1e9))
+        signs = jnp.asarray(lim.signs)
+    else:
+        use_limits = False
+    lim_w = float(opts.limit_weight)
+    # H's per-joint 3x3 blocks scattered into (D, D): static index lists.
+    pi, pj, ps, pt = [], [], [], []
+    for j in range(J):
+        for s in range(3):
+            for t in range(3):
+                if slot_dof[j, s] < D and slot_dof[j, t] < D:
+                    pi.append(slot_dof[j, s])
+                    pj.append(slot_dof[j, t])
+                    ps.append(j * 9 + s * 3 + t)
+    pi, pj, ps = jnp.asarray(np.array(pi, np.int64)), jnp.asarray(np.array(pj, np.int64)), \
+        jnp.asarray(np.array(ps, np.int64))
+    del pt
+    gsel = np.flatnonzero(slot_dof.reshape(-1) < D)
+    gdof = jnp.asarray(slot_dof.reshape(-1)[gsel])
+    gsel = jnp.asarray(gsel)
+    eye = jnp.eye(D)
+
+    # Normal equations from subtree moments (no Jacobian matrix is formed). Parameters come in blocks:
+    # a joint's rotation parameters (Jacobian block -[x - p_j]_x in world axes) and its translation
+    # parameters (block I). With u_i = x - p_i and sums over the markers below the deeper joint d of a
+    # related pair (W = sum w, s = sum w x, Q = sum w x x^T):
+    #   rot-rot  sum [u1]_x^T [u2]_x = (sum u1.u2) I - sum u2 u1^T,   rot-trans [s - W p1]_x,
+    #   trans-rot -[s - W p2]_x,   trans-trans W I;   g: rot sum w u x r, trans sum w r;
+    # then each block is projected on its parameters' world axes (T_b, 3 x 3).
+    # O(J M) for the moments plus O(B^2) small blocks instead of O(M D^2) for J^T W J.
+    blk_key = {}
+    dof_block = np.zeros(D, np.int64)
+    dof_col = np.zeros(D, np.int64)
+    for d in range(D):
+        kk = (int(model.dof_joint[d]), bool(kind[d] == KIND_TRANS))
+        if kk not in blk_key:
+            blk_key[kk] = [len(blk_key), 0]
+        dof_block[d] = blk_key[kk][0]
+        dof_col[d] = blk_key[kk][1]
+        blk_key[kk][1] += 1
+    NB = len(blk_key)
+    blk_joint = np.zeros(NB, np.int64)
+    blk_trans = np.zeros(NB, bool)
+    for (jj, tr), (b, _) in blk_key.items():
+        blk_joint[b], blk_trans[b] = jj, tr
+    anc = _ancestors(sk.parents)  # anc[i, j]: j is i or above i
+    below = anc[model.marker_joints].T.astype(np.float64)  # (J, M): marker below joint
+    below = jnp.asarray(np.concatenate([below, np.zeros((1, below.shape[1]))]))  # row J: nothing
+    b1, b2 = np.meshgrid(np.arange(NB), np.arange(NB), indexing="ij")
+    j1, j2 = blk_joint[b1], blk_joint[b2]
+    deeper = np.where(anc[j2, j1], j2, np.where(anc[j1, j2], j1, J))
+    deeper = jnp.asarray(deeper.reshape(-1))
+    pb1, pb2 = jnp.asarray(b1.reshape(-1)), jnp.asarray(b2.reshape(-1))
+    t1 = jnp.asarray(blk_trans[b1].reshape(-1))[:, None, None]
+    t2 = jnp.asarray(blk_trans[b2].reshape(-1))[:, None, None]
+    blk_joint_j = jnp.asarray(blk_joint)
+    blk_trans_j = jnp.asarray(blk_trans)[:, None]
+    h_index = jnp.asarray(((dof_block[:, None] * 3 + dof_col[:, None]) * (NB * 3)
+                           + dof_block[None, :] * 3 + dof_col[None, :]).reshape(-1))
+    g_index = jnp.asarray(dof_block * 3 + dof_col)
+    dof_block_j, dof_col_j = jnp.asarray(dof_block), jnp.asarray(dof_col)
+    eye3 = jnp.eye(3)
+
+    def skew(v):
+        z = jnp.zeros_like(v[..., 0])
+        return jnp.stack([jnp.stack([z, -v[..., 2], v[..., 1]], -1),
+                          jnp.stack([v[..., 2], z, -v[..., 0]], -1),
+                          jnp.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+    def moment_normal_equations(x, r, wi, wp, a):
+        feats = jnp.concatenate([wi[:, None], wi[:, None] * x,
+                                 (wi[:, None, None] * x[:, :, None] * x[:, None, :]).reshape(-1, 9),
+                                 wi[:, None] * r, wi[:, None] * jnp.cross(x, r)], axis=1)  # (M, 19)
+        mom = below @ feats  # (J + 1, 19)
+        m = mom[deeper]
+        W = m[:, 0][:, None, None]
+        s_ = m[:, 1:4]
+        Q = m[:, 4:13].reshape(-1, 3, 3)
+        p_blk = wp[blk_joint_j]
+        p1, p2 = p_blk[pb1], p_blk[pb2]
+        uu = (Q[:, 0, 0] + Q[:, 1, 1] + Q[:, 2, 2] - jnp.sum(s_ * (p1 + p2), -1)
+              + m[:, 0] * jnp.sum(p1 * p2, -1))
+        M21 = (Q - p2[:, :, None] * s_[:, None, :] - s_[:, :, None] * p1[:, None, :]
+               + W * p2[:, :, None] * p1[:, None, :])
+        rr_ = uu[:, None, None] * eye3 - M21
+        rt = skew(s_ - W[:, :, 0] * p1)
+        tr_ = -skew(s_ - W[:, :, 0] * p2)
+        tt = W * eye3
+        blk = jnp.where(t1, jnp.where(t2, tt, tr_), jnp.where(t2, rt, rr_))  # (NB*NB, 3, 3)
+        # Projection on the parameters' world axes: T_b (3, 3) columns = axes (zero where unused).
+        T = jnp.zeros((NB, 3, 3)).at[dof_block_j, :, dof_col_j].set(a)
+        hp = jnp.einsum("pik,pij,pjl->pkl", T[pb1], blk, T[pb2])  # (NB*NB, 3, 3)
+        hp = hp.reshape(NB, NB, 3, 3).transpose(0, 2, 1, 3).reshape(-1)
+        mj_ = mom[blk_joint_j]
+        gw = jnp.where(blk_trans_j, mj_[:, 13:16], mj_[:, 16:19] - jnp.cross(p_blk, mj_[:, 13:16]))
+        gp = jnp.einsum("bik,bi->bk", T, gw).reshape(-1)
+        return hp[h_index].reshape(D, D), gp[g_index]
+
+    def fk(q, t):
+        return forward_kinematics(sk, q, t)
+
+    def markers(wq, wp):
+        return wp[mj] + quat_apply(wq[mj], off)
+
+    def update(q, t, wq, delta):
+        """New local rotations (J,4) and positions (P,3) after the step ``delta`` (D,)."""
+        d3 = jnp.concatenate([delta, jnp.zeros(1)])[jnp.asarray(slot_dof)]  # (J, 3)
+        return _apply_slots(q, wq, d3), t + jnp.zeros(P * 3).at[trans_slot].add(delta[trans_dof]).reshape(P, 3)
+
+    def _apply_slots(q, wq, d3):
+        parent_q = jnp.concatenate([wq, jnp.array([[1.0, 0.0, 0.0, 0.0]])])[jnp.asarray(parent_or_self)]
+        v = d3[..., None] * s_axis  # (J, 3 slots, 3)
+        wl = jnp.sum(v * s_world, axis=1)
+        left = quat_apply(quat_conj(parent_q), wl) + jnp.sum(v * s_parent, axis=1)
+        right = jnp.sum(v * s_own, axis=1)
+        qn = quat_mul(quat_mul(quat_from_rotvec(left), q), quat_from_rotvec(right))
+        return qn / jnp.linalg.norm(qn, axis=-1, keepdims=True)
+
+    def prior_values(q, wq, d3, qref):
+        """(J, K) per-joint prior and limit residuals of the rotations after the slot step d3."""
+        qn = _apply_slots(q, wq, d3)
+        parts = [prior_w * quat_to_rotvec(qn)]
+        if use_smooth:
+            parts.append(smooth_w * quat_to_rotvec(quat_mul(quat_conj(qref), qn)))
+        if use_limits:
+            ang = jnp.concatenate([quat_to_euler(qn[js], o) for o, js in group_list], axis=0)[gather_back]
+            ang = ang * signs
+            parts.append(lim_w * (jax.nn.relu(ang - hi_j) - jax.nn.relu(lo_j - ang)))
+        return jnp.concatenate(parts, axis=-1)
+
+    def evaluate(q, t, obs, w, qref, tref):
+        """Total cost, and what the linearisation needs."""
+        wq, wp = fk(q, t)
+        x = markers(wq, wp)
+        r = x - obs
+        s2 = jnp.sum(r * r, axis=-1)
+        if robust:
+            data = jnp.sum(w * 0.5 * c2 * jnp.log1p(s2 / c2))
+            wi = w / (1.0 + s2 / c2)
+        else:
+            data = jnp.sum(w * 0.5 * s2)
+            wi = w
+        pv = prior_values(q, wq, jnp.zeros((J, 3)), qref)
+        cost = data + 0.5 * jnp.sum(pv * pv)
+        if use_smooth:
+            dt = (t - tref) * opts.smooth_translation_weight
+            cost = cost + 0.5 * jnp.sum(dt * dt)
+        return cost, (wq, wp, x, r, wi, pv)
+
+    def cost_only(q, t, obs, w, qref, tref):
+        return evaluate(q, t, obs, w, qref, tref)[0]
+
+    def normal_equations(q, t, obs, w, qref, tref):
+        cost, (wq, wp, x, r, wi, pv) = evaluate(q, t, obs, w, qref, tref)
+        parent_q = jnp.concatenate([wq, jnp.array([[1.0, 0.0, 0.0, 0.0]])])[dof_parent]
+        own_q = wq[dof_joint]
+        a = jnp.where(k_world[:, None], axis,
+                      jnp.where(k_own[:, None], quat_apply(own_q, axis), quat_apply(parent_q, axis)))
+        h, g = moment_normal_equations(x, r, wi, wp, a)
+        # Per-joint priors: Jacobian of the (J, K) values with respect to each joint's 3 slots.
+        def f(d3):
+            return prior_values(q, wq, d3, qref)
+
+        tang = jnp.eye(3)
+        jp = jax.vmap(lambda e: jax.jvp(f, (jnp.zeros((J, 3)),), (jnp.broadcast_to(e, (J, 3)),))[1])(tang)
+        jp = jnp.moveaxis(jp, 0, -1)  # (J, K, 3)
+        hb = jnp.einsum("jks,jkt->jst", jp, jp).reshape(-1)
+        gb = jnp.einsum("jks,jk->js", jp, pv).reshape(-1)
+        h = h.at[pi, pj].add(hb[ps])
+        g = g.at[gdof].add(gb[gsel])
+        if use_smooth:
+            sw2 = opts.smooth_translation_weight ** 2
+            h = h.at[trans_dof, trans_dof].add(sw2)
+            g = g.at[trans_dof].add(sw2 * (t - tref).reshape(-1)[trans_slot])
+        return cost, h, g, wq
+
+    def one_frame(q, t, obs, w, qref, tref, n_iter, lam0):
+        wsum = jnp.maximum(jnp.sum(w), 1e-12)
+
+        def body(_, state):
+            q, t, lam, cost, done, iters = state
+            c0, h, g, wq = normal_equations(q, t, obs, w, qref, tref)
+            damp = lam * (jnp.diag(h) + 1e-9 * (1.0 + jnp.max(jnp.diag(h))))
+            chol = jnp.linalg.cholesky(h + jnp.diag(damp) + 1e-12 * eye)
+            step = -jax.scipy.linalg.cho_solve((chol, True), g)
+            step = jnp.where(jnp.isfinite(step), step, 0.0)
+            qn, tn = update(q, t, wq, step)
+            cn = cost_only(qn, tn, obs, w, qref, tref)
+            accept = (cn <= c0) & jnp.isfinite(cn)
+            # Converged when the step moves the markers by less than move_tol (RMS, from the
+            # linearisation): a weakly determined direction (an unobservable twist) that creeps on
+            # does not keep a frame going. Or when the step is tiny in every parameter.
+            moved = jnp.sqrt(jnp.maximum(step @ (h @ step), 0.0) / wsum)
+            small = (moved < opts.move_tol) | (jnp.max(jnp.abs(step)) < opts.x_tol)
+            conv = (accept & small) | (lam > 1e12)
+            keep = done
+            q = jnp.where(keep | ~accept, q, qn)
+            t = jnp.where(keep | ~accept, t, tn)
+            lam = jnp.where(keep, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
+            cost = jnp.where(keep, cost, jnp.where(accept, cn, c0))
+            iters = iters + jnp.where(keep, 0, 1)
+            return q, t, lam, cost, done | conv, iters
+
+        state = (q, t, lam0, jnp.inf, jnp.array(False), jnp.array(0))
+        q, t, lam, cost, done, iters = jax.lax.fori_loop(0, n_iter, body, state)
+        return q, t, lam, cost, done, iters
+
+    batched = jax.vmap(one_frame, in_axes=(0, 0, 0, 0, 0, 0, None, 0))
+    return {"jit": jax.jit(batched), "normal_equations": normal_equations, "update": update,
+            "cost": cost_only, "fk": fk, "markers": markers, "one_frame": one_frame,
+            "moments": moment_normal_equations, "prior_values": prior_values}
+
+
+@lru_cache(maxsize=32)
+def _compiled(model_key, model_ref, opts: IKOptions, use_smooth: bool, batch: int):
+    """The compiled chunk solver for one model, options and batch size, and its compile time (s)."""
+    import jax.numpy as jnp
+
+    model = model_ref()
+    f = _kernel(model, opts, use_smooth)
+    sk = model.skeleton
+    J, P, M = sk.n_joints, len(sk.position_joints), model.n_markers
+    t0 = time.perf_counter()
+    spec = (jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)), jnp.zeros((batch, M, 3)),
+            jnp.zeros((batch, M)), jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)),
+            jnp.int64(1), jnp.zeros(batch))
+    compiled = f.lower(*spec).compile()
+    return compiled, time.perf_counter() - t0
+
+
+class _Ref:
+    """Holds the model for the lru_cache (which hashes the key, not the arrays)."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def __call__(self):
+        return self.model
+
+    def __hash__(self):
+        return 0
+
+    def __eq__(self, other):
+        return isinstance(other, _Ref)
+
+
+def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: int):
+    """(compiled function, compile seconds: 0 when it was compiled before in this process)."""
+    hit = _compiled.cache_info().hits
+    fn, secs = _compiled(model.key, _Ref(model), opts, use_smooth, batch)
+    return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
+
+
+# ------------------------------------------------------------------------------------------- the driver
+
+
+@dataclass(frozen=True, eq=False)
+class IKResult:
+    """rotations (F, J, 4), positions (F, P, 3); iterations (F,), converged (F,) bool, cost (F,);
+    compile_s and solve_s seconds; rounds: how many solver calls per round."""
+
+    rotations: np.ndarray
+    positions: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    cost: np.ndarray
+    compile_s: float
+    solve_s: float
+    calls: int
+
+
+def solve_frames(model: IKModel, observed, rotations, positions, options: IKOptions | None = None,
+                 reference=None) -> IKResult:
+    """Fit every frame: observed (F, M, 3) metres (NaN = missing), initial local rotations (F, J, 4) and
+    position channels (F, P, 3); ``reference`` (rotations, positions) for the temporal prior (used when
+    ``options.smooth_weight`` > 0). Frames are independent (solved in parallel chunks)."""
+    from mocap._jax import bucket, configure_jax
+
+    configure_jax()
+    opts = options or IKOptions()
+    obs = np.asarray(observed, np.float64)
+    F, M = obs.shape[:2]
+    sk = model.skeleton
+    vis = np.isfinite(obs).all(axis=-1)
+    w = np.where(vis, model.marker_weights[None, :], 0.0)
+    obs = np.where(vis[..., None], obs, 0.0)
+    q = np.array(rotations, np.float64, copy=True)
+    t = np.array(positions, np.float64, copy=True)
+    use_smooth = reference is not None and (opts.smooth_weight > 0 or opts.smooth_translation_weight > 0)
+    if use_smooth:
+        qref = np.asarray(reference[0], np.float64)
+        tref = np.asarray(reference[1], np.float64)
+    else:
+        qref, tref = q, t
+    lam = np.full(F, 1e-3)
+    iters = np.zeros(F, np.int64)
+    done = np.zeros(F, bool)
+    cost = np.full(F, np.nan)
+    compile_s = 0.0
+    solve_s = 0.0
+    calls = 0
+    if F == 0 or model.n_dofs == 0:
+        return IKResult(q, t, iters, np.ones(F, bool), np.zeros(F), 0.0, 0.0, 0)
+    big = min(bucket(F, opts.small_chunk), opts.chunk)
+    todo = np.arange(F)
+    n_iter = opts.first_iterations
+    used = 0
+    while todo.size and used < opts.max_iterations:
+        n_iter = min(n_iter, opts.max_iterations - used)
+        size = opts.small_chunk if todo.size <= opts.small_chunk else big
+        fn, secs = compiled_solver(model, opts, use_smooth, size)
+        compile_s += secs
+        t0 = time.perf_counter()
+        for start in range(0, todo.size, size):
+            idx = todo[start:start + size]
+            pad = np.concatenate([idx, np.full(size - idx.size, idx[-1])])
+            out = fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter), lam[pad])
+            qo, to, lo, co, do, io = (np.asarray(a) for a in out)
+            n = idx.size
+            q[idx], t[idx], lam[idx], cost[idx] = qo[:n], to[:n], lo[:n], co[:n]
+            done[idx] = do[:n]
+            iters[idx] += io[:n]
+            calls += 1
+        solve_s += time.perf_counter() - t0
+        used += n_iter
+        todo = np.flatnonzero(~done)
+        n_iter = opts.more_iterations
+    del sk
+    return IKResult(q, t, iters, done, cost, compile_s, solve_s, calls)

@@ -1,0 +1,441 @@
+"""`solve()`: labelled markers to a `Motion` on the skeleton (initial solution, IK fit, report).
+
+Steps: match the take's markers to the marker set by name (others ignored with a warning); check the
+units (observed marker-to-marker distances on a segment against the marker set's); optionally calibrate
+the subject (`mocap.solve.subject_calibration.fit_subject`); the initial solution
+(`mocap.solve.segment_frames.initial_motion_with_flags`, or the rest pose warm-started chunk by chunk
+where that module is absent); the batched IK fit (`mocap.solve.ik`), optionally a second pass with a
+temporal prior; joints whose whole subtree has no visible marker in a frame are filled from the
+neighbouring frames (slerp) and flagged; the report.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from mocap.errors import MocapError
+from mocap.markerset import Markers, MarkerSet
+from mocap.motion import Motion, change_units, change_up
+from mocap.skeleton import Skeleton
+
+__all__ = ["SolveOptions", "SolveResult", "solve", "subject_limits", "joint_errors"]
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """Options of `solve` (lengths in metres, angles in radians; defaults meet issue 6's bars).
+
+    robust_scale: Cauchy scale of the marker residuals (m; ``inf`` for plain least squares).
+    rest_prior: weight (m/rad) pulling each non-root joint towards its rest rotation (splits an
+    unobservable twist between joints; 3e-3 biases a well-observed joint by well under 0.01 degree).
+    joint_limits: "auto" (the built-in subject's anatomical limits when the skeleton is the built-in
+    subject's hierarchy), "none", or a `mocap.solve.ik.JointLimits`; limit_weight (m/rad) its penalty.
+    smooth_window: frames of the temporal prior's moving average (0: off); smooth_weight (m/rad) and
+    smooth_translation_weight its weights in the second pass.
+    max_iterations, chunk: see `mocap.solve.ik.IKOptions`.
+    initial: "auto" (segment frames, else the rest pose), "segment-frames" or "rest".
+    unit_check: raise when the take's marker distances and the marker set's differ by a factor of
+    ``unit_check`` or more (a file in mm read as cm, ...); 0 disables it.
+    """
+
+    robust_scale: float = 0.03
+    rest_prior: float = 3e-3
+    joint_limits: object = "auto"
+    limit_weight: float = 0.1
+    smooth_window: int = 0
+    smooth_weight: float = 0.02
+    smooth_translation_weight: float = 0.02
+    max_iterations: int = 60
+    chunk: int = 512
+    initial: str = "auto"
+    unit_check: float = 1.6
+
+
+@dataclass(frozen=True, eq=False)
+class SolveResult:
+    """motion on ``skeleton`` (the input skeleton's units and up axis, calibrated when fitted);
+    markerset (calibrated when fitted); report (JSON-serialisable); timings (seconds)."""
+
+    motion: Motion
+    skeleton: Skeleton
+    markerset: MarkerSet
+    report: dict
+    timings: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+
+
+def subject_limits(skeleton: Skeleton):
+    """The built-in subject's anatomical joint limits (`mocap.synth.subject.JOINT_LIMITS`) as
+    `JointLimits` for ``skeleton`` (any skeleton with the subject's joint names and parents), the root
+    left free; None for any other skeleton."""
+    from mocap.solve.ik import JointLimits
+    from mocap.synth.subject import JOINT_LIMITS, subject_skeleton
+
+    if not skeleton.same_hierarchy(subject_skeleton()):
+        return None
+    names = skeleton.names
+    lo = np.radians([JOINT_LIMITS[n].lo for n in names])
+    hi = np.radians([JOINT_LIMITS[n].hi for n in names])
+    roots = skeleton.parents < 0
+    lo[roots], hi[roots] = -np.inf, np.inf
+    return JointLimits(tuple(JOINT_LIMITS[n].order for n in names),
+                       np.array([JOINT_LIMITS[n].signs for n in names], float), lo, hi)
+
+
+def _library_skeleton(sk: Skeleton) -> Skeleton:
+    """The skeleton in metres, Z-up (the channels keep their layout)."""
+    if sk.units == "m" and sk.up == "z":
+        return sk
+    from mocap.rotations import quat_identity
+
+    m = Motion(sk, quat_identity((1, sk.n_joints)), np.asarray(sk.offsets)[sk.position_joints][None], 1.0)
+    return change_up(change_units(m, "m"), "z").skeleton
+
+
+def _match_markers(markers: Markers, markerset: MarkerSet):
+    """(F, M, 3) observations in the marker set's order (NaN = missing: absent, NaN or inf), the names in
+    the take but not in the set, and the set's names absent from the take."""
+    index = {n: i for i, n in enumerate(markers.names)}
+    obs = np.full((markers.n_frames, len(markerset), 3), np.nan)
+    present = [(m, index[n]) for m, n in enumerate(markerset.names) if n in index]
+    if present:
+        mi, ti = np.array(present).T
+        obs[:, mi] = markers.positions[:, ti]
+    obs[~np.isfinite(obs).all(axis=-1)] = np.nan
+    known = set(markerset.names)
+    ignored = [n for n in markers.names if n not in known]
+    absent = [n for n in markerset.names if n not in index]
+    return obs, ignored, absent
+
+
+def _scale_ratio(obs: np.ndarray, markerset: MarkerSet) -> float | None:
+    """Median over marker pairs on the same segment of (observed distance / marker-set distance); None
+    where no pair is seen (distances under 2 cm in the set are skipped)."""
+    joints = np.array(markerset.joints)
+    ratios = []
+    for j in np.unique(joints):
+        idx = np.flatnonzero(joints == j)
+        for a in range(idx.size):
+            for b in range(a + 1, idx.size):
+                ref = np.linalg.norm(markerset.offsets[idx[a]] - markerset.offsets[idx[b]])
+                if ref < 0.02:
+                    continue
+                d = np.linalg.norm(obs[:, idx[a]] - obs[:, idx[b]], axis=-1)
+                d = d[np.isfinite(d)]
+                if d.size:
+                    ratios.append(np.median(d) / ref)
+    return float(np.median(ratios)) if ratios else None
+
+
+def _project_to_channels(sk: Skeleton, q: np.ndarray) -> np.ndarray:
+    """Local rotations (F, J, 4) brought onto each joint's channel layout: identity without rotation
+    channels, the channels' Euler angles (others zeroed) with one or two."""
+    from mocap.motion import _Y_TO_Z
+    from mocap.rotations import quat_from_euler, quat_to_euler
+
+    q = np.array(q, np.float64, copy=True)
+    c = _Y_TO_Z if sk.up == "z" else np.eye(3)
+    for j in range(sk.n_joints):
+        order = sk.rotation_order(j)
+        if len(order) == 3:
+            continue
+        if not order:
+            q[:, j] = (1.0, 0.0, 0.0, 0.0)
+            continue
+        # In the file's frame the channel letters are the axes: conjugate there and back.
+        qf = q[:, j].copy()
+        qf[:, 1:] = qf[:, 1:] @ c  # library -> file: v_file = C^T v_lib
+        seq = order + "".join(a for a in "XYZ" if a not in order)
+        ang = quat_to_euler(qf, seq)
+        ang[:, len(order):] = 0.0
+        qf = quat_from_euler(ang, seq)
+        qf[:, 1:] = qf[:, 1:] @ c.T
+        q[:, j] = qf
+    return q
+
+
+def _unobserved(model, vis: np.ndarray) -> np.ndarray:
+    """(F, J) True where no visible marker lies on the joint's subtree (its rotation is unconstrained)."""
+    from mocap.solve.ik import _ancestors
+
+    moves = _ancestors(model.skeleton.parents)[model.marker_joints]  # (M, J)
+    seen = (vis.astype(np.float64) @ moves.astype(np.float64)) > 0
+    return ~seen
+
+
+def _fill_in_time(values: np.ndarray, bad: np.ndarray, quaternion: bool) -> np.ndarray:
+    """Replace values[bad] (frames, ...) by interpolation between the nearest good frames (slerp for
+    quaternions, linear otherwise; held at the ends). No loop over frames."""
+    good = ~bad
+    if good.all() or not good.any():
+        return values
+    n = bad.size
+    f = np.arange(n)
+    prev = np.maximum.accumulate(np.where(good, f, -1))
+    nxt = np.minimum.accumulate(np.where(good, f, n)[::-1])[::-1]
+    prev_c = np.where(prev < 0, nxt, prev)
+    next_c = np.where(nxt >= n, prev_c, nxt)
+    span = np.maximum(next_c - prev_c, 1)
+    u = np.where(next_c == prev_c, 0.0, (f - prev_c) / span)
+    out = values.copy()
+    a, b = values[prev_c[bad]], values[next_c[bad]]
+    if quaternion:
+        from mocap.rotations import quat_slerp
+
+        out[bad] = quat_slerp(a, b, u[bad][..., None] if a.ndim > 1 else u[bad])
+    else:
+        out[bad] = a + (b - a) * u[bad].reshape((-1,) + (1,) * (a.ndim - 1))
+    return out
+
+
+def _rest_initial(sk: Skeleton, model, obs: np.ndarray):
+    """Rest-pose start: every rotation identity, the root positions shifted so that the rest markers'
+    centroid lies on the visible markers' centroid in each frame (last known where none is visible)."""
+    from mocap.rotations import quat_identity
+    from mocap.solve.ik import marker_positions
+
+    F = obs.shape[0]
+    q = quat_identity((F, sk.n_joints))
+    t = np.broadcast_to(np.asarray(sk.offsets)[sk.position_joints], (F, len(sk.position_joints), 3)).copy()
+    rest = marker_positions(sk, model.marker_joints, model.marker_offsets, q[:1], t[:1])[0]
+    vis = np.isfinite(obs).all(axis=-1)
+    cnt = vis.sum(axis=1)
+    obs0 = np.where(vis[..., None], obs, 0.0)
+    shift = (obs0.sum(axis=1) - vis.astype(float) @ rest) / np.maximum(cnt, 1)[:, None]
+    shift = _fill_in_time(shift, cnt == 0, False) if (cnt > 0).any() else np.zeros_like(shift)
+    roots = [i for i, j in enumerate(sk.position_joints) if sk.parents[j] < 0]
+    for i in roots:
+        t[:, i] += shift
+    return q, t
+
+
+def _smooth(q: np.ndarray, t: np.ndarray, window: int):
+    """Savitzky-Golay (cubic) smoothing over ``window`` frames of rotations (sign-aligned quaternions,
+    renormalised) and positions: a cubic keeps smooth motion's peaks (a moving average would flatten
+    them), so the temporal prior removes noise, not motion."""
+    from scipy.signal import savgol_filter
+
+    from mocap.rotations import quat_continuous
+
+    n = q.shape[0]
+    w = min(int(window) | 1, n if n % 2 else n - 1)
+    if w < 5:
+        return q, t
+    qs = savgol_filter(quat_continuous(q, axis=0), w, 3, axis=0, mode="interp")
+    qs /= np.linalg.norm(qs, axis=-1, keepdims=True)
+    return qs, savgol_filter(t, w, 3, axis=0, mode="interp")
+
+
+def joint_errors(estimate: Motion, truth: Motion) -> np.ndarray:
+    """(F, J) distances (skeleton units) between the two motions' world joint positions."""
+    return np.linalg.norm(estimate.world_positions() - truth.world_positions(), axis=-1)
+
+
+# -------------------------------------------------------------------------------------------------- solve
+
+
+def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static: Markers | None = None,
+          fit_skeleton: bool = False, options: SolveOptions | None = None) -> SolveResult:
+    """Solve ``markers`` (metres, Z-up) for the joint angles of ``skeleton`` carrying ``markerset``.
+
+    Returns a `SolveResult`: the motion on the (calibrated, with ``fit_skeleton``) skeleton, in the
+    input skeleton's units and up axis; frames that do not converge are kept and flagged. Raises
+    MocapError when a marker-set joint is missing from the skeleton, no marker of the set is in the take,
+    or the take's scale disagrees with the marker set's (units)."""
+    from mocap.solve.ik import IKOptions, build_model, marker_positions, solve_frames
+
+    opts = options or SolveOptions()
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    warn: list[str] = []
+    lib_sk = _library_skeleton(skeleton)
+    markerset.check(lib_sk)  # MocapError naming the missing joint
+    obs, ignored, absent = _match_markers(markers, markerset)
+    if ignored:
+        warn.append(f"{len(ignored)} marker(s) in the take are not in the marker set and are ignored: "
+                    + ", ".join(ignored))
+    if absent:
+        warn.append(f"{len(absent)} marker(s) of the marker set are not in the take: " + ", ".join(absent))
+    if len(absent) == len(markerset):
+        raise MocapError(f"none of the marker set's {len(markerset)} markers is in the take "
+                         f"(the take has {', '.join(markers.names[:6])}{', ...' if markers.n_markers > 6 else ''})")
+    ratio = _scale_ratio(obs, markerset)
+    if opts.unit_check and ratio is not None and not (1 / opts.unit_check < ratio < opts.unit_check):
+        raise MocapError(f"the take's marker distances are {ratio:.3g} times the marker set's: the markers "
+                         "and the skeleton / marker set are not in the same units (check the marker file's "
+                         "units and --bvh-units)")
+    fit_report = None
+    mset = markerset
+    if fit_skeleton:
+        t0 = time.perf_counter()
+        try:
+            from mocap.solve.subject_calibration import fit_subject
+        except ImportError as e:
+            raise MocapError(f"subject calibration is not available ({e})") from None
+        lib_sk, mset, fit_report = fit_subject(markers, lib_sk, markerset, static=static)
+        lib_sk = _library_skeleton(lib_sk)
+        mset.check(lib_sk)
+        obs, _, _ = _match_markers(markers, mset)
+        timings["fit_s"] = time.perf_counter() - t0
+
+    limits = opts.joint_limits
+    if isinstance(limits, str):
+        if limits not in ("auto", "none"):
+            raise ValueError(f"joint_limits must be 'auto', 'none' or JointLimits, not {limits!r}")
+        limits = subject_limits(lib_sk) if limits == "auto" else None
+    mj = mset.check(lib_sk)
+    model = build_model(lib_sk, mj, mset.offsets, mset.weights, limits)
+    vis = np.isfinite(obs).all(axis=-1)
+    F = obs.shape[0]
+
+    # Initial solution.
+    t0 = time.perf_counter()
+    initial = opts.initial
+    init_flags = None
+    q0 = t0_ = None
+    if initial in ("auto", "segment-frames"):
+        try:
+            from mocap.solve.segment_frames import initial_motion_with_flags
+        except ImportError:
+            if initial == "segment-frames":
+                raise
+            initial = "rest"
+        else:
+            take = Markers(mset.names, obs, markers.rate, markers.frames, markers.times)
+            init, init_flags = initial_motion_with_flags(take, lib_sk, mset)
+            q0, t0_ = init.rotations, init.positions
+            initial = "segment-frames"
+    ik_opts = IKOptions(robust_scale=opts.robust_scale, rest_prior=opts.rest_prior,
+                        limit_weight=opts.limit_weight, max_iterations=opts.max_iterations, chunk=opts.chunk)
+    compile_s = solve_s = 0.0
+    calls = 0
+    if initial == "rest":
+        # Warm start: the rest pose for the first chunk, then each chunk from the previous chunk's last
+        # solved frame (sequential, so slower: the fallback where segment frames are unavailable).
+        qr, tr = _rest_initial(lib_sk, model, obs)
+        q0, t0_ = qr.copy(), tr.copy()
+        step = ik_opts.small_chunk
+        first_opts = replace(ik_opts, first_iterations=ik_opts.max_iterations // 2)
+        for s in range(0, F, step):
+            e = min(s + step, F)
+            if s > 0:
+                q0[s:e] = q0[s - 1]
+                t0_[s:e] = t0_[s - 1] + (tr[s:e] - tr[s - 1])
+            r = solve_frames(model, obs[s:e], q0[s:e], t0_[s:e], first_opts if s == 0 else ik_opts)
+            q0[s:e], t0_[s:e] = r.rotations, r.positions
+            compile_s += r.compile_s
+            solve_s += r.solve_s
+        initial = "rest pose, warm-started"
+    elif initial != "segment-frames":
+        raise ValueError(f"initial must be 'auto', 'segment-frames' or 'rest', not {opts.initial!r}")
+    q0 = _project_to_channels(lib_sk, q0)
+    timings["initial_s"] = time.perf_counter() - t0 - solve_s - compile_s
+
+    # The IK fit, and the optional smoothing pass.
+    res = solve_frames(model, obs, q0, t0_, ik_opts)
+    compile_s += res.compile_s
+    solve_s += res.solve_s
+    calls += res.calls
+    q, tpos, iters, conv = res.rotations, res.positions, res.iterations.copy(), res.converged.copy()
+    if opts.smooth_window and opts.smooth_window > 1 and F > 2:
+        qs, ts = _smooth(q, tpos, int(opts.smooth_window))
+        sm_opts = replace(ik_opts, smooth_weight=opts.smooth_weight,
+                          smooth_translation_weight=opts.smooth_translation_weight)
+        res2 = solve_frames(model, obs, q, tpos, sm_opts, reference=(qs, ts))
+        compile_s += res2.compile_s
+        solve_s += res2.solve_s
+        q, tpos = res2.rotations, res2.positions
+        iters += res2.iterations
+        conv &= res2.converged
+
+    # Fill what no marker constrains, from the neighbouring frames.
+    t0 = time.perf_counter()
+    unobs = _unobserved(model, vis)
+    own_missing = np.zeros_like(unobs)
+    for j in np.unique(mj):
+        own_missing[:, j] = ~vis[:, mj == j].any(axis=1)
+    filled_any = np.zeros(F, bool)
+    for j in range(lib_sk.n_joints):
+        if unobs[:, j].any() and (~unobs[:, j]).any() and np.isin(j, model.dof_joint):
+            q[:, j] = _fill_in_time(q[:, j], unobs[:, j], True)
+            filled_any |= unobs[:, j]
+    no_markers = ~vis.any(axis=1)
+    if no_markers.any() and (~no_markers).any():
+        tpos = _fill_in_time(tpos, no_markers, False)
+    seg_flag = own_missing | (unobs & np.isin(np.arange(lib_sk.n_joints), model.dof_joint)[None])
+    if init_flags is not None:
+        seg_flag |= init_flags & np.isin(np.arange(lib_sk.n_joints), np.unique(mj))[None]
+    timings["fill_s"] = time.perf_counter() - t0
+
+    # The report.
+    est = marker_positions(lib_sk, mj, mset.offsets, q, tpos)
+    dist = np.linalg.norm(est - obs, axis=-1)  # NaN where missing
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        frame_rms = np.sqrt(np.nanmean(dist ** 2, axis=1))
+        frame_max = np.nanmax(np.where(vis, dist, -np.inf), axis=1)
+        marker_rms = np.sqrt(np.nanmean(dist ** 2, axis=0))
+        marker_max = np.nanmax(np.where(vis, dist, -np.inf), axis=0)
+    frame_max = np.where(np.isfinite(frame_max), frame_max, np.nan)
+    marker_max = np.where(np.isfinite(marker_max), marker_max, np.nan)
+    fnum = markers.frames
+
+    def fl(a):
+        return [None if not np.isfinite(v) else float(v) for v in np.asarray(a, float)]
+
+    flagged = (~conv) | seg_flag.any(axis=1) | no_markers
+    not_conv = np.flatnonzero(~conv)
+    segs = {lib_sk.names[j]: [int(fnum[f]) for f in np.flatnonzero(seg_flag[:, j])]
+            for j in range(lib_sk.n_joints) if seg_flag[:, j].any()}
+    if not_conv.size:
+        warn.append(f"{not_conv.size} frame(s) did not converge in {opts.max_iterations} iterations "
+                    f"(kept, flagged): first {int(fnum[not_conv[0]])}")
+    if segs:
+        warn.append(f"{int(seg_flag.any(axis=1).sum())} frame(s) have a segment without visible markers "
+                    f"(filled from the neighbouring frames, flagged): {', '.join(segs)}")
+    all_rms = float(np.sqrt(np.nanmean(dist[vis] ** 2))) if vis.any() else None
+    total = time.perf_counter() - t_start
+    timings.update(compile_s=compile_s, solve_s=solve_s, total_s=total)
+    report = {
+        "frames": int(F),
+        "rate_hz": float(markers.rate),
+        "markers": len(mset),
+        "degrees_of_freedom": model.n_dofs,
+        "initial": initial,
+        "joint_limits": limits is not None,
+        "smoothing_window": int(opts.smooth_window),
+        "scale_check_ratio": ratio,
+        "ignored_markers": ignored,
+        "absent_markers": absent,
+        "visible_fraction": float(vis.mean()) if vis.size else 0.0,
+        "marker_rms_m": all_rms,
+        "marker_max_m": float(np.nanmax(frame_max)) if np.isfinite(frame_max).any() else None,
+        "per_frame": {"frame": [int(v) for v in fnum], "rms_m": fl(frame_rms), "max_m": fl(frame_max)},
+        "per_marker": {n: {"rms_m": fl([marker_rms[i]])[0], "max_m": fl([marker_max[i]])[0],
+                           "visible": float(vis[:, i].mean()) if F else 0.0}
+                       for i, n in enumerate(mset.names)},
+        "frames_flagged": [int(fnum[f]) for f in np.flatnonzero(flagged)],
+        "frames_not_converged": [int(fnum[f]) for f in not_conv],
+        "frames_without_markers": [int(fnum[f]) for f in np.flatnonzero(no_markers)],
+        "segments_filled": segs,
+        "iterations": {"mean": float(iters.mean()) if F else 0.0, "max": int(iters.max()) if F else 0,
+                       "histogram": {str(k): int(v) for k, v in zip(*np.unique(iters, return_counts=True))}},
+        "compile_s": compile_s,
+        "solve_s": solve_s,
+        "frames_per_s": float(F / solve_s) if solve_s > 0 else None,
+        "warnings": warn,
+    }
+    if fit_report is not None:
+        report["calibration"] = fit_report
+    motion = Motion(lib_sk, q, tpos, 1.0 / markers.rate)
+    out_sk = lib_sk
+    if skeleton.up != "z" or skeleton.units != "m":
+        motion = change_units(change_up(motion, skeleton.up), skeleton.units)
+        out_sk = motion.skeleton
+    return SolveResult(motion, out_sk, mset, report, timings)

@@ -1,0 +1,229 @@
+"""Subject calibration (``--fit-skeleton``; issue 6, item 2): bone lengths (segment offsets) and marker
+offsets of a subject from a range-of-motion take (or the take itself) and, optionally, a static trial.
+
+`fit_subject(markers, skeleton, markerset, *, static=None) -> (Skeleton, MarkerSet, report)`.
+Markers in metres, Z-up; the skeleton in any length unit (Z-up), returned in the same units with the same
+names, hierarchy, channels and end sites (end-site offsets scaled, see below); the marker set's offsets in
+metres.
+
+Method, on up to ``max_frames`` frames spread over the take (and up to 20 of the static trial, if given):
+
+1. **Functional centres where two segments are tracked.** Where a joint's segment and its parent each carry
+   three or more markers, the segment frames from Kabsch fits give the joint centre by SCoRE (Ehrig et al.
+   2006: the point fixed in both frames, linear least squares over the frames, closed form) for ball joints
+   and the axis by SARA (Ehrig et al. 2007) for hinges (the centre is then only known along the axis: the
+   point of it nearest the skeleton's). That is the starting bone offset (`mocap.solve._calib_functional`).
+2. **Poses.** The initial solution (`mocap.solve.segment_frames`) with that skeleton.
+3. **Poses and bone offsets together by Gauss-Newton** (`mocap.solve._calib_bundle`): per frame the root
+   translation and every joint's rotation (its channels' degrees of freedom), for the take every observed
+   bone offset; residuals every visible marker; analytic derivatives; the per-frame pose blocks eliminated
+   by a Schur complement, so the normal equations are as small as the geometry. This is SCoRE / SARA
+   generalised to whole chains (a joint centre is the point that the offsets of both segments meet at), so
+   it also calibrates segments with one or two markers (a thigh between pelvis and shank) and chains
+   through joints without markers (a neck). A small Tikhonov term (``regularisation`` x frames, m^-2)
+   pulls the offsets towards the given ones: it only decides what the frames do not (the position of a
+   hinge's centre along its axis).
+4. **Marker offsets** (``fit_markers``): each marker's mean position in its segment's frame over the
+   frames, the poses fixed (least squares per marker).
+
+Bones whose subtree carries no marker (a toe joint without toe markers) cannot be observed: they are
+scaled by their parent bone's length ratio; end sites by their joint's own bone ratio. Joints between two
+segments that always move together (in the synthetic takes the three spine joints share their angles)
+are only weakly determined: their sum is, the split between them is left to the noise and the prior (see
+docs/solving.md). A pair of markers straddling a joint (medial and lateral) needs no special case: the
+joint centre is fitted from both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocap.markerset import Markers, MarkerSet
+from mocap.skeleton import Skeleton, length_scale
+from mocap.solve._calib_bundle import _fk, bundle_adjust
+from mocap.solve._calib_functional import sara_axis, score_centre
+from mocap.solve._segment_math import kabsch
+from mocap.solve.segment_frames import _make_plan, observed_markers, segment_poses
+
+__all__ = ["fit_subject", "select_frames"]
+
+
+def select_frames(markers: Markers, max_frames: int, min_visible: float = 0.5) -> np.ndarray:
+    """Indices of up to ``max_frames`` frames evenly spread over the take, among those where at least
+    ``min_visible`` of the markers are visible."""
+    vis = markers.visible().mean(axis=1) >= min_visible
+    good = np.flatnonzero(vis)
+    if good.size <= max_frames:
+        return good
+    return good[np.round(np.linspace(0, good.size - 1, max_frames)).astype(np.int64)]
+
+
+def _subset(markers: Markers, idx: np.ndarray, names) -> Markers:
+    index = {n: i for i, n in enumerate(markers.names)}
+    pos = np.full((idx.size, len(names), 3), np.nan)
+    for m, n in enumerate(names):
+        if n in index:
+            pos[:, m] = markers.positions[idx, index[n]]
+    return Markers(tuple(names), pos, markers.rate)
+
+
+def _world_rotations(parents: np.ndarray, local: np.ndarray) -> np.ndarray:
+    rw = np.empty_like(local)
+    for j, p in enumerate(parents):
+        rw[:, j] = local[:, j] if p < 0 else np.matmul(rw[:, p], local[:, j])
+    return rw
+
+
+def _paths(parents: np.ndarray, joint: int, bone_col: dict) -> list[int]:
+    out = []
+    k = joint
+    while k >= 0 and parents[k] >= 0:
+        if k in bone_col:
+            out.append(k)
+        k = parents[k]
+    return out
+
+
+def _marker_residuals(plan, parents, local, root_pos, offsets, moff, y, vis):
+    """(F, M) distances (m) between the model's and the observed markers (NaN where not visible)."""
+    F, n = local.shape[0], parents.size
+    rw = np.empty_like(local)
+    pw = np.empty((F, n, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            rw[:, j] = local[:, j]
+            pw[:, j] = root_pos.get(j, np.broadcast_to(offsets[j], (F, 3)))
+        else:
+            rw[:, j] = np.matmul(rw[:, p], local[:, j])
+            pw[:, j] = pw[:, p] + np.einsum("fij,j->fi", rw[:, p], offsets[j])
+    xm = pw[:, plan.mjoint] + np.einsum("fmij,mj->fmi", rw[:, plan.mjoint], moff)
+    d = np.linalg.norm(xm - y, axis=-1)
+    return np.where(vis, d, np.nan)
+
+
+def _rms(res: np.ndarray) -> float:
+    return float(np.sqrt(np.nanmean(res ** 2))) if np.isfinite(res).any() else float("nan")
+
+
+def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static: Markers | None = None,
+                max_frames: int = 400, iterations: int = 15, fit_markers: bool = True,
+                regularisation: float = 1e-5, sweeps: int = 8) -> tuple[Skeleton, MarkerSet, dict]:
+    """Calibrate bone offsets and marker offsets (see the module doc). Returns the calibrated skeleton
+    (same names, hierarchy, channels and units), marker set, and a JSON-serialisable report: per joint the
+    method and residual, per bone its length before and after (mm), marker RMS per iteration."""
+    if iterations < 1:
+        raise ValueError(f"iterations must be at least 1, not {iterations}")
+    to_m = length_scale(skeleton.units, "m")
+    sk_m = Skeleton(skeleton.names, skeleton.parents, skeleton.offsets * to_m, skeleton.channels,
+                    skeleton.end_parents, skeleton.end_offsets * to_m, "m", skeleton.up)
+    plan = _make_plan(sk_m, markerset)
+    parents = sk_m.parents
+    n = sk_m.n_joints
+    idx = select_frames(markers, max_frames)
+    if idx.size < 2:
+        raise ValueError("subject calibration needs at least two frames with half of the markers visible")
+    data = _subset(markers, idx, markerset.names)
+    if static is not None:
+        sidx = select_frames(static, 20)
+        if sidx.size:
+            s = _subset(static, sidx, markerset.names)
+            data = Markers(data.names, np.concatenate([data.positions, s.positions]), data.rate)
+    y, vis = observed_markers(data, markerset)
+    w = vis * plan.mweight
+    pos_joints = set(sk_m.position_joints.tolist())
+    bones = [k for k in range(n) if parents[k] >= 0 and plan.sub_markers[k].size and k not in pos_joints]
+    offsets = sk_m.offsets.copy()
+    moff = markerset.offsets.copy()
+    joints_report: dict[str, dict] = {}
+
+    # 1. SCoRE / SARA where a joint's segment and its parent both have marker-cluster frames.
+    frames = {}
+    for j in np.flatnonzero(plan.direct):
+        m = plan.own[j]
+        r, t, _ = kabsch(markerset.offsets[m], y[:, m], w[:, m])
+        frames[int(j)] = (r, t, (w[:, m] > 0).sum(axis=1) >= 3)
+    for k in bones:
+        p = int(parents[k])
+        if k in frames and p in frames:
+            (rp, tp, okp), (rc, tc, okc) = frames[p], frames[k]
+            ok = (okp & okc).astype(float)
+            if ok.sum() < 10:
+                continue
+            if plan.axes[k] is not None and plan.axes[k].shape[0] == 1:
+                _, _, cp, _, rms = sara_axis(rp, tp, rc, tc, ok, prior=offsets[k])
+                joints_report[sk_m.names[k]] = {"method": "SARA axis (hinge), centre on it nearest the skeleton's",
+                                                "functional_residual_mm": round(1e3 * rms, 3)}
+            else:
+                cp, _, rms, _, cond = score_centre(rp, tp, rc, tc, ok)
+                if cond < 1e-3:
+                    continue
+                joints_report[sk_m.names[k]] = {"method": "SCoRE", "functional_residual_mm": round(1e3 * rms, 3)}
+            offsets[k] = cp
+
+    prior_o = offsets.copy()
+    prior_d = moff.copy()
+    mu = regularisation * y.shape[0]
+    sk_cur = Skeleton(sk_m.names, parents, offsets, sk_m.channels, sk_m.end_parents, sk_m.end_offsets, "m",
+                      sk_m.up)
+    ms_cur = MarkerSet(markerset.names, markerset.joints, moff, markerset.weights, markerset.name)
+    local, root_pos, _ = segment_poses(data, sk_cur, ms_cur, sweeps=sweeps, extra_sweeps=0)
+    rms_before = _rms(_marker_residuals(plan, parents, local, root_pos, offsets, moff, y, vis))
+    local, root_pos, offsets, moff, costs = bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w,
+                                                          bones, False, mu, prior_o, prior_d,
+                                                          iterations=iterations)
+    if fit_markers:
+        # Each marker's offset: its mean position in its segment's frame over the frames (poses fixed).
+        rw, pw = _fk(parents, local, root_pos, offsets)
+        seg = plan.mjoint
+        rel = np.einsum("fmji,fmj->fmi", rw[:, seg], y - pw[:, seg])
+        wsum = w.sum(axis=0)
+        mean = np.einsum("fm,fmi->mi", w, rel) / np.maximum(wsum, 1e-300)[:, None]
+        moff = np.where((wsum > 0)[:, None], mean, moff)
+    res = _marker_residuals(plan, parents, local, root_pos, offsets, moff, y, vis)
+    rms_history = [rms_before, _rms(res)]
+
+    # Bones nothing observes: scaled with their parent's bone; end sites with their joint's own bone.
+    old_len = np.linalg.norm(sk_m.offsets, axis=1)
+    new_len = np.linalg.norm(offsets, axis=1)
+    ratio = np.where(old_len > 1e-9, new_len / np.maximum(old_len, 1e-12), 1.0)
+    observed = set(bones)
+    for k in range(n):
+        p = int(parents[k])
+        if p >= 0 and k not in observed and k not in pos_joints:
+            r = ratio[p] if parents[p] >= 0 else 1.0
+            offsets[k] = sk_m.offsets[k] * r
+            ratio[k] = r
+            joints_report[sk_m.names[k]] = {"method": "not observed (no markers below it): scaled with the "
+                                                      "parent bone", "scale": round(float(r), 6)}
+    end_offsets = sk_m.end_offsets * ratio[sk_m.end_parents][:, None]
+
+    for k in bones:
+        name = sk_m.names[k]
+        rep = joints_report.setdefault(name, {"method": "least squares over frames (chain)"})
+        if "SCoRE" in rep["method"] or "SARA" in rep["method"]:
+            rep["method"] += ", refined by least squares over frames"
+        own = plan.own[k]
+        rep["residual_mm"] = (round(1e3 * float(np.sqrt(np.nanmean(res[:, own] ** 2))), 3)
+                              if own.size and np.isfinite(res[:, own]).any() else None)
+    bones_report = {}
+    for k in range(n):
+        if parents[k] >= 0:
+            bones_report[sk_m.names[k]] = {"length_before_mm": round(1e3 * float(old_len[k]), 3),
+                                           "length_after_mm": round(1e3 * float(np.linalg.norm(offsets[k])), 3)}
+    moved = np.linalg.norm(moff - markerset.offsets, axis=1)
+    report = {
+        "frames": int(y.shape[0]),
+        "static_frames": int(y.shape[0] - idx.size),
+        "iterations": len(costs) - 1,
+        "fit_markers": bool(fit_markers),
+        "marker_rms_mm_before": round(1e3 * rms_history[0], 4),
+        "marker_rms_mm_after": round(1e3 * rms_history[1], 4),
+        "joints": joints_report,
+        "bones": bones_report,
+        "markers_moved_mm": {nm: round(1e3 * float(v), 3) for nm, v in zip(markerset.names, moved, strict=True)},
+    }
+    from_m = length_scale("m", skeleton.units)
+    out_sk = Skeleton(skeleton.names, skeleton.parents, offsets * from_m, skeleton.channels, skeleton.end_parents,
+                      end_offsets * from_m, skeleton.units, skeleton.up)
+    out_ms = MarkerSet(markerset.names, markerset.joints, moff, markerset.weights, markerset.name)
+    return out_sk, out_ms, report

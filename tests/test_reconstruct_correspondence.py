@@ -1,0 +1,138 @@
+"""Correspondence of unlabelled blobs: the sorted epipolar join against brute force, and the points of a
+synthetic walk (8 cameras, 0.2 px noise, occlusion, merging, dropouts and ghosts) against the truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap.kinematics import end_site_positions
+from mocap.reconstruct.correspondence import _relative, correspond, epipolar_pairs
+from mocap.reconstruct.triangulation import undistort_detections
+from mocap.synth.capture import body_capsules, simulate_capture
+from mocap.synth.markers import marker_positions
+from mocap.synth.motions import make_motion
+from mocap.synth.rig import make_rig
+from mocap.synth.subject import load_markerset
+
+
+def walk_capture(duration=1.0, cameras=8, seed=0, **kw):
+    motion = make_motion("walk", duration=duration)
+    X = marker_positions(motion, load_markerset())
+    wq, wp = motion.forward_kinematics()
+    ends = end_site_positions(motion.skeleton, wq, wp)
+    pts = np.concatenate([X.reshape(-1, 3), wp.reshape(-1, 3)])
+    vmin, vmax = pts.min(0), pts.max(0)
+    vmin[2] = min(vmin[2], 0.0)
+    rig = make_rig(vmin, vmax, cameras, seed=seed)
+    det, info = simulate_capture(rig, X, body_capsules(motion.skeleton, wp, ends), seed=seed, **kw)
+    return rig, X, det, info
+
+
+def evaluate(r, X, det, info, tol=0.01):
+    """(recall of marker-frames seen by >= 3 and >= 2 cameras, ghost fraction, RMS error m)."""
+    F, M = X.shape[:2]
+    mk = info["marker"]
+    real = mk >= 0
+    pairs = np.unique(np.column_stack([det.frame[real] * M + mk[real], det.camera[real]]), axis=0)
+    ncam = np.bincount(pairs[:, 0], minlength=F * M)
+    d = np.linalg.norm(X[r.frame] - r.xyz[:, None], axis=2)
+    near = np.nanargmin(d, axis=1)
+    dn = d[np.arange(near.size), near]
+    good = dn < tol
+    rec = np.zeros(F * M, bool)
+    rec[r.frame[good] * M + near[good]] = True
+    return (rec[ncam >= 3].mean(), rec[ncam >= 2].mean(), float((~good).mean()),
+            float(np.sqrt(np.mean(dn[good] ** 2))))
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return walk_capture(1.0)
+
+
+def brute_pairs(rig, i, j, fa, xa, fb, xb, tol):
+    _, _, E = _relative(rig, i, j)
+    fi, fj = (0.5 * (rig.K[c, 0, 0] + rig.K[c, 1, 1]) for c in (i, j))
+    ha = np.column_stack([xa, np.ones(len(xa))])
+    hb = np.column_stack([xb, np.ones(len(xb))])
+    la = ha @ E.T  # (A, 3) lines in j
+    lb = hb @ E  # (B, 3) lines in i
+    dj = np.abs(hb @ la.T).T / np.hypot(la[:, 0], la[:, 1])[:, None] * fj  # (A, B)
+    di = np.abs(ha @ lb.T) / np.hypot(lb[:, 0], lb[:, 1])[None] * fi
+    ok = (dj < tol) & (di < tol) & (fa[:, None] == fb[None])
+    return set(zip(*np.nonzero(ok), strict=True))
+
+
+def test_epipolar_join_equals_brute_force():
+    rng = np.random.default_rng(0)
+    rig = make_rig([-1, -1, 0], [1, 1, 2], 6, seed=1)
+    F = 30
+    X = rng.uniform([-1, -1, 0], [1, 1, 2], (F, 25, 3))
+    det, _ = simulate_capture(rig, X, noise_px=0.3, ghost_rate=3.0, dropout=0.05, seed=2)
+    xn = undistort_detections(rig, det.camera, det.xy)
+    for i, j in [(0, 1), (0, 3), (2, 5), (1, 4)]:  # opposite cameras too: epipoles inside the image
+        A, B = np.flatnonzero(det.camera == i), np.flatnonzero(det.camera == j)
+        ia, ib = epipolar_pairs(rig, i, j, det.frame[A], xn[A], det.frame[B], xn[B], 3.0)
+        got = set(zip(ia.tolist(), ib.tolist(), strict=True))
+        assert len(got) == ia.size  # no pair twice
+        assert got == brute_pairs(rig, i, j, det.frame[A], xn[A], det.frame[B], xn[B], 3.0)
+
+
+def test_walk_points_against_truth(walk):
+    rig, X, det, info = walk
+    xn = undistort_detections(rig, det.camera, det.xy)
+    r = correspond(rig, det.frame, det.camera, det.xy, xn, X.shape[0])
+    rec3, rec2, ghosts, rms = evaluate(r, X, det, info)
+    assert rec3 >= 0.995 and rec2 >= 0.99
+    assert ghosts < 0.001
+    assert rms < 1e-3  # noise-limited: ~0.7 mm at 0.2 px (the Cramer-Rao bound of these views)
+    assert r.stats["conflicts"] > 0  # the splitting of joined components was exercised
+    # each detection in at most one point, and views agree with the assignment
+    V = r.views
+    used = V[V >= 0]
+    assert np.unique(used).size == used.size
+    pr, pc = np.nonzero(V >= 0)
+    np.testing.assert_array_equal(r.assignment[V[pr, pc]], pr)
+    assert (det.camera[V[pr, pc]] == pc).all() and (det.frame[V[pr, pc]] == r.frame[pr]).all()
+    assert (r.n_cameras >= 3).all() and (np.diff(r.frame) >= 0).all()
+    assert (r.residual <= 1.5).all()
+    # ghost detections are not used
+    assert (r.assignment[info["marker"] < 0] < 0).mean() > 0.99
+
+
+def test_noise_free_points_are_exact(walk):
+    rig, X, _, _ = walk
+    det, info = simulate_capture(rig, X[:20], noise_px=0.0, ghost_rate=0.0, dropout=0.0, seed=1)
+    xn = undistort_detections(rig, det.camera, det.xy)
+    r = correspond(rig, det.frame, det.camera, det.xy, xn, 20)
+    merged = np.zeros(len(r.frame), bool)
+    for c in range(rig.n_cameras):
+        v = r.views[:, c]
+        merged[v >= 0] |= info["n_merged"][v[v >= 0]] > 1
+    d = np.linalg.norm(X[r.frame] - r.xyz[:, None], axis=2).min(axis=1)
+    assert np.all(d[~merged] < 1e-9)
+
+
+def test_two_camera_points_only_with_min_cameras_2(walk):
+    rig, X, _, _ = walk
+    det, _ = simulate_capture(rig, X[:10, :5], noise_px=0.1, ghost_rate=0.0, dropout=0.0, seed=3)
+    two = det.select(det.camera < 2)
+    xn = undistort_detections(rig, two.camera, two.xy)
+    r3 = correspond(rig, two.frame, two.camera, two.xy, xn, 10)
+    assert len(r3.frame) == 0
+    r2 = correspond(rig, two.frame, two.camera, two.xy, xn, 10, min_cameras=2)
+    assert len(r2.frame) >= 40 and r2.stats["two_camera_points"] == len(r2.frame)
+    d = np.linalg.norm(X[r2.frame, :5] - r2.xyz[:, None], axis=2).min(axis=1)
+    assert np.all(d < 0.005)
+
+
+def test_ghosts_alone_make_no_points(walk):
+    rig = walk[0]
+    det, _ = simulate_capture(rig, np.full((50, 1, 3), np.nan), ghost_rate=20.0, seed=4)
+    xn = undistort_detections(rig, det.camera, det.xy)
+    r = correspond(rig, det.frame, det.camera, det.xy, xn, 50)
+    # 8000 random blobs: a chance triple agreement within 2 px is rare, and never more than a handful
+    assert len(r.frame) <= 0.001 * len(det)
+    empty = correspond(rig, det.frame[:0], det.camera[:0], det.xy[:0], xn[:0], 0)
+    assert len(empty.frame) == 0 and empty.views.shape == (0, rig.n_cameras)
