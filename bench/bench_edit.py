@@ -4,7 +4,8 @@ converted to the library's metres and Z-up as `read_bvh` returns it; file I/O is
     python bench/bench_edit.py [--frames 100000] [--repeats 5] [--out docs/benchmarks.md]
 
 Prints a table of medians and writes it, with the machine, into the "Editing" section of docs/benchmarks.md
-(other sections are kept).
+(other sections are kept) for the full 100,000-frame run, or into --out. Frame numbers of the cases scale
+with --frames (at least 100).
 """
 
 from __future__ import annotations
@@ -31,35 +32,48 @@ BAR_S = 1.0
 
 
 def cases(m, fps: float):
-    """(operation, parameters, callable) for every operation."""
+    """(operation, parameters, callable) for every operation. Frame numbers are fractions of the take's
+    length (the 100,000-frame numbers at the default size), so any ``--frames`` (100 or more) works."""
     rng = np.random.default_rng(0)
     n = m.n_frames
-    clip = edit.cut(m, 1000, 1999)
+    if n < 100:
+        raise SystemExit(f"--frames must be at least 100, not {n}")
+
+    def at(fraction: float) -> int:
+        return int(round(fraction * n))
+
+    clip_len = max(2, at(0.01))
+    blend = min(30, clip_len // 2)
+    clip = edit.cut(m, clip_len, 2 * clip_len - 1)
     keys = [edit.Key(int(f), int(j), rotation=quat_from_rotvec(rng.normal(size=3) * 0.3))
             for f, j in zip(rng.integers(0, n, 20), rng.integers(0, m.skeleton.n_joints, 20), strict=True)]
+    window = min(60, max(2, n // 50))
     return [
-        ("cut", "frames 10,000 to 90,000", lambda: edit.cut(m, 10_000, 90_000)),
-        ("copy", "1,000 frames pasted at 50,000, blend 30",
-         lambda: edit.copy(m, 0, 999, at=50_000, blend=30)),
-        ("paste", "1,000-frame clip over 40,000:60,000, blend 30",
-         lambda: edit.paste(m, clip, replace=(40_000, 60_000), blend=30)),
-        ("concat", "the take after itself (200,000 frames), blend 30", lambda: edit.concat(m, m, blend=30)),
-        ("loop", "blend 60", lambda: edit.loop(m, 60)),
+        ("cut", f"frames {at(0.1):,} to {at(0.9):,}", lambda: edit.cut(m, at(0.1), at(0.9))),
+        ("copy", f"{clip_len:,} frames pasted at {at(0.5):,}, blend {blend}",
+         lambda: edit.copy(m, 0, clip_len - 1, at=at(0.5), blend=blend)),
+        ("paste", f"{clip_len:,}-frame clip over {at(0.4):,}:{at(0.6):,}, blend {blend}",
+         lambda: edit.paste(m, clip, replace=(at(0.4), at(0.6)), blend=blend)),
+        ("concat", f"the take after itself ({2 * n:,} frames), blend {blend}",
+         lambda: edit.concat(m, m, blend=blend)),
+        ("loop", f"blend {window}", lambda: edit.loop(m, window)),
         ("speed", "factor 1.5 (anti-alias low-pass, cubic)", lambda: edit.speed(m, 1.5)),
-        ("speed", "factor 0.5 (200,000 frames, cubic)", lambda: edit.speed(m, 0.5)),
+        ("speed", f"factor 0.5 ({2 * n:,} frames, cubic)", lambda: edit.speed(m, 0.5)),
         ("speed", "factor 0.5, slerp", lambda: edit.speed(m, 0.5, "slerp")),
         ("resample", f"{fps:g} to 60 fps (anti-alias low-pass)", lambda: edit.resample(m, 60)),
         ("resample", f"{fps:g} to 100 fps (anti-alias low-pass)", lambda: edit.resample(m, 100)),
         ("resample", f"{fps:g} to 60 fps, no low-pass (`--no-lowpass`)",
          lambda: edit.resample(m, 60, lowpass=False)),
-        ("resample", f"{fps:g} to 240 fps (200,000 frames)", lambda: edit.resample(m, 240)),
-        ("timewarp", "2 keys, PCHIP map", lambda: edit.timewarp(m, [(25_000, 30_000), (75_000, 70_000)])),
+        ("resample", f"{fps:g} to 240 fps ({int(round(n * 240 / fps)):,} frames)",
+         lambda: edit.resample(m, 240)),
+        ("timewarp", "2 keys, PCHIP map",
+         lambda: edit.timewarp(m, [(at(0.25), at(0.3)), (at(0.75), at(0.7))])),
         ("reverse", "", lambda: edit.reverse(m)),
         ("rotate", "90 degrees about up, pivot root", lambda: edit.rotate(m, 90, pivot="root")),
         ("translate", "1, 2, 0 m", lambda: edit.translate(m, [1.0, 2.0, 0.0])),
         ("scale", "factor 1.2", lambda: edit.scale(m, 1.2)),
         ("mirror", "plane x = 0", lambda: edit.mirror(m)),
-        ("warp", "20 rotation keys, window 60 frames", lambda: edit.warp(m, keys, 60)),
+        ("warp", f"20 rotation keys, window {window} frames", lambda: edit.warp(m, keys, window)),
         ("filter", "Butterworth 6 Hz, order 4 (all joints, rotations and positions)",
          lambda: edit.butterworth(m, 6.0)),
         ("filter", "Savitzky-Golay, 11 frames, order 3", lambda: edit.savgol(m, 11, 3)),
@@ -73,10 +87,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--only", help="run only the operations with this name")
-    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"))
+    ap.add_argument("--out", help="markdown file to write the table into (default: docs/benchmarks.md, only "
+                                  "for the full 100,000-frame run)")
     args = ap.parse_args()
+    if args.out is None and args.frames == 100_000:
+        args.out = str(ROOT / "docs" / "benchmarks.md")
 
     m = change_up(change_units(make_motion(args.frames), "m"), "z")
+    # Warm up every case on a short take first: imports and one-time set-up are not the operation's time.
+    for _, _, fn in cases(change_up(change_units(make_motion(200), "m"), "z"), m.fps):
+        fn()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows = []
     for op, what, fn in cases(m, m.fps):
@@ -89,7 +109,7 @@ def main() -> None:
     for op, what, t in rows:
         table.append(f"| {op} | {what} | {t * 1e3:.0f} ms | {'yes' if t < BAR_S else 'no'} |")
     text = "\n".join(table)
-    if args.only:
+    if args.only or args.out is None:
         return
     section = [
         f"`python bench/bench_edit.py`: every `mocap edit` operation on a generated {m.n_frames:,}-frame, "

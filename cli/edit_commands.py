@@ -4,6 +4,8 @@
                                                     timewarp, reverse, rotate, translate, scale, mirror,
                                                     warp, filter; 'mocap edit OP --help' for its options)
     mocap edit IN.bvh -o OUT.bvh --script edits.toml
+    mocap edit filter IN.trc|IN.c3d -o OUT.trc|OUT.c3d [--method ...]   (marker trajectories: filtered per
+                                                    contiguous run, gaps kept)
 
 The operation parsers are built only when ``edit`` runs, so ``mocap --help`` stays fast.
 """
@@ -17,6 +19,12 @@ from pathlib import Path
 from mocap.errors import UsageError
 
 _UNITS = ("m", "dm", "cm", "mm", "in", "ft")
+_MARKER_SUFFIXES = (".trc", ".c3d")
+_MARKER_OPS = ("filter",)  # the operations that take marker files
+
+
+def _is_marker_file(path) -> bool:
+    return Path(path).suffix.lower() in _MARKER_SUFFIXES
 _POSITIONAL = {"speed": "factor", "resample": "fps"}  # the issue's 'speed FACTOR', 'resample FPS'
 
 
@@ -34,11 +42,13 @@ def register(sub) -> None:
     p = sub.add_parser(
         "edit", help="edit BVH motions: cut, join, retime, move, mirror, warp, filter",
         usage="mocap edit OP IN.bvh -o OUT.bvh [options]\n"
-              "       mocap edit IN.bvh -o OUT.bvh --script EDITS.toml",
+              "       mocap edit IN.bvh -o OUT.bvh --script EDITS.toml\n"
+              "       mocap edit filter IN.trc|IN.c3d -o OUT.trc|OUT.c3d [options]",
         description="Post-process a BVH motion with one operation, or with a TOML script of operations "
                     "applied in order. Times are frames (120) or seconds (2.5s); ranges are inclusive; "
                     "lengths are metres, Z-up. The input is never modified; an existing output is kept "
-                    "unless --force.",
+                    "unless --force. Marker files (.trc, .c3d) take 'filter' (butterworth, savgol, gaussian, "
+                    "median), applied to each marker's contiguous runs: gaps are never bridged.",
         epilog=f"operations:\n{ops}\n\n'mocap edit OP --help' lists an operation's options; docs/editing.md "
                "describes them and the script format.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -53,6 +63,11 @@ def _common(p) -> None:
     p.add_argument("--precision", type=int, default=6, help="decimals of the channel values (default 6)")
     p.add_argument("--bvh-units", choices=_UNITS, default="cm", help="length unit of the files (default cm)")
     p.add_argument("--bvh-up", choices=("y", "z"), default="y", help="up axis of the files (default y)")
+    p.add_argument("--units", choices=("mm", "cm", "m", "in"),
+                   help="marker files: length unit of OUT (default: IN's; TRC stores mm, cm or m)")
+    p.add_argument("--marker-up", choices=("y", "z"),
+                   help="marker files: up axis of IN and OUT (default: y for .trc, as OpenSim writes "
+                        "it; z for .c3d)")
 
 
 def _op_parser(name: str):
@@ -60,7 +75,11 @@ def _op_parser(name: str):
 
     op = OPS[name]
     p = _Parser(prog=f"mocap edit {name}", description=op.help[:1].upper() + op.help[1:] + ".")
-    p.add_argument("input", metavar="IN.bvh", help="BVH file to edit (never modified)")
+    if name in _MARKER_OPS:
+        p.add_argument("input", metavar="IN", help="BVH file, or marker file (.trc, .c3d), to edit (never "
+                                                   "modified)")
+    else:
+        p.add_argument("input", metavar="IN.bvh", help="BVH file to edit (never modified)")
     if name in _POSITIONAL:  # 'mocap edit speed IN 2' as well as '--factor 2'
         key = _POSITIONAL[name]
         p.add_argument("positional", nargs="?", metavar=key.upper(), help=f"same as --{key}")
@@ -100,6 +119,9 @@ def run_edit(args) -> int:
                 raise UsageError(f"mocap edit {args.target}: give {key.upper()} or --{key}, not both")
             values[key] = a.positional
         inputs = [Path(a.input)] + [Path(p) for p in _named_files(values)]
+        if _is_marker_file(a.input) or _is_marker_file(a.output):
+            _check_paths(a, inputs)
+            return _edit_markers(op, a, values)
     else:
         if args.target.startswith("-") or not any(a == "--script" or a.startswith("--script=")
                                                   for a in args.rest):
@@ -114,6 +136,12 @@ def run_edit(args) -> int:
         for _, step in load_script(a.script):
             inputs += [base / p for p in _named_files(step)]
     _check_paths(a, inputs)
+    if _is_marker_file(a.input) or _is_marker_file(a.output):
+        raise UsageError("mocap edit --script works on BVH motions; marker files (.trc, .c3d) take "
+                         "'mocap edit filter IN -o OUT'")
+    if a.units is not None or a.marker_up is not None:
+        raise UsageError("--units and --marker-up apply to marker files (.trc, .c3d); BVH files take "
+                         "--bvh-units and --bvh-up")
 
     from mocap.edit.ops import Context, apply_op
     from mocap.io.atomic import check_output_path
@@ -161,3 +189,29 @@ def _check_paths(a, inputs) -> None:
             if src.exists() and dst.resolve() == src.resolve():
                 raise UsageError(f"-o/--output is the same file as the input {src}; inputs are never "
                                  "modified")
+
+
+def _edit_markers(op, a, values: dict) -> int:
+    """A marker-file edit: read IN (.trc or .c3d), apply the operation, write OUT (.trc or .c3d)."""
+    from mocap.edit.markers import filter_marker_take
+    from mocap.io.atomic import check_output_path
+    from mocap.io.markers_file import marker_format, read_markers_info, write_markers
+
+    if not (_is_marker_file(a.input) and _is_marker_file(a.output)):
+        raise UsageError(f"mocap edit {op.name}: marker files are written as marker files (.trc, .c3d); "
+                         f"got {Path(a.input).name} -> {Path(a.output).name}")
+    if op.name not in _MARKER_OPS:
+        raise UsageError(f"mocap edit {op.name} works on BVH motions; marker files (.trc, .c3d) take "
+                         f"{', '.join(_MARKER_OPS)}")
+    check_output_path(a.output, overwrite=a.force)  # fail before the work if the output is not allowed
+    take, stored = read_markers_info(a.input, up=a.marker_up)
+    take = filter_marker_take(take, values)
+    units = a.units or stored["units"]
+    if marker_format(a.output) == "trc" and units == "in":
+        if a.units is not None:
+            raise UsageError("--units in: TRC files store m, cm or mm")
+        units = "mm"
+    write_markers(a.output, take, units=units, up=a.marker_up, overwrite=a.force)
+    print(f"wrote {a.output} ({take.n_markers} markers, {take.n_frames} frames at {take.rate:.6g} Hz, "
+          f"{units})", file=sys.stderr)
+    return 0

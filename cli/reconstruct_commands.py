@@ -96,9 +96,8 @@ def run_reconstruct(args) -> int:
     if session and not args.images and not args.markerset:
         ins = session_inputs(args.input)
         out = Path(args.output) if args.output else ins["root"] / "output" / "markers.trc"
-        if not args.output and not out.parent.exists():
-            out.parent.mkdir(parents=True)
-        _check_output(out, args.force)
+        if args.output or out.parent.exists():  # SESSION/output/ is made after a successful run
+            _check_output(out, args.force)
         from mocap.reconstruct import ReconstructOptions
 
         base = ReconstructOptions(**ins["options"]) if ins["options"] else None
@@ -112,8 +111,9 @@ def run_reconstruct(args) -> int:
             raise UsageError("reconstruct: --calibration CALIB.toml is required with a detections file")
         if not args.output and not ins:
             raise UsageError("reconstruct: -o OUTPUT (.trc or .c3d) is required with a detections file")
-        out = _check_output(Path(args.output) if args.output else ins["root"] / "output" / "markers.trc",
-                            args.force)
+        out = Path(args.output) if args.output else ins["root"] / "output" / "markers.trc"
+        if args.output or out.parent.exists():
+            _check_output(out, args.force)
         rate = args.fps if args.fps is not None else (ins["fps"] if ins else None)
         rate = check_rate(rate, "" if rate is not None else "no --fps given: ")
         rig, _ = read_calibration(calibration)
@@ -137,6 +137,8 @@ def run_reconstruct(args) -> int:
 
     from mocap.io.markers_file import write_markers
 
+    if not args.output and session and not out.parent.exists():
+        out.parent.mkdir()
     write_markers(out, res.markers, units=args.units, overwrite=args.force)
     res.report["output"] = str(out)
     if args.json:

@@ -173,7 +173,7 @@ def takes(draw):
     names = draw(st.lists(st.text(st.characters(blacklist_categories=("Cs", "Cc", "Zs", "Zl", "Zp")),
                                   min_size=1, max_size=8), min_size=n, max_size=n, unique=True))
     rate = draw(st.sampled_from([30.0, 100.0, 120.0, 29.97, 1000.0 / 3]))
-    first = draw(st.sampled_from([1, 2, 100, 65535, 70000]))
+    first = draw(st.sampled_from([0, 1, 2, 100, 65535, 70000]))
     return Markers(tuple(names), pos, rate, np.arange(first, first + f), residuals=res)
 
 
@@ -384,3 +384,15 @@ def test_files_that_crash_ezc3d_read_or_fail_cleanly(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(MocapError, match="cannot read"):
         read_c3d(tmp_path / "nope.c3d")
+
+
+@needs_data
+def test_analog_count_from_the_parameters_when_the_header_is_wrong(tmp_path):
+    """Header word 3 (analog samples per frame) zeroed: the data section's size then only fits
+    ANALOG:USED x ANALOG:RATE / POINT:RATE (16 x 4), and the take reads as before."""
+    b = bytearray(PC_INT.read_bytes())
+    b[4:6] = (0).to_bytes(2, "little")
+    (tmp_path / "h.c3d").write_bytes(bytes(b))
+    m, info = read_c3d_info(tmp_path / "h.c3d")
+    assert info["analog_per_frame"] == 64
+    np.testing.assert_array_equal(m.positions, read_c3d(PC_INT).positions)

@@ -93,3 +93,15 @@ def test_round_trip(tmp_path_factory, m, fmt, units):
         vis = m.visible()
         assert (np.abs(back.residuals - m.residuals)[vis] <= 1e-5 * (1 + 1e-6)).all()
         assert np.isnan(back.residuals[~vis]).all()
+
+
+def test_what_a_format_cannot_store_is_a_one_line_error(tmp_path):
+    bad_name = Markers(("A\tB",), np.zeros((2, 1, 3)), 100.0)
+    with pytest.raises(MocapError, match=r"a\.trc: cannot write this take as TRC: .*no tabs"):
+        write_markers(tmp_path / "a.trc", bad_name)
+    gappy = Markers(("A",), np.zeros((3, 1, 3)), 100.0, frames=[1, 2, 5])
+    with pytest.raises(MocapError, match=r"a\.c3d: cannot write this take as C3D: .*consecutive"):
+        write_markers(tmp_path / "a.c3d", gappy)
+    write_markers(tmp_path / "ok.trc", gappy)  # TRC stores frame numbers
+    np.testing.assert_array_equal(read_markers(tmp_path / "ok.trc").frames, [1, 2, 5])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.trc"]

@@ -93,6 +93,8 @@ def test_changed_setting_reruns_that_stage_and_what_follows(tmp_path):
     calls.clear()
     res = run_session(root, stages=_fake_stages(calls), progress=None)
     assert _status(res) == ["up to date", "done", "done"] and calls == ["b", "c"]
+    assert res["stages"][1]["why"] == "its settings changed"
+    assert res["stages"][2]["why"] == "input output/b.txt changed"
     # a changed input reruns everything; an output with the same bytes stops the cascade
     (root / "in.txt").write_text("zz")
     calls.clear()
@@ -209,3 +211,19 @@ def test_callback_sees_each_stage(tmp_path):
     run_session(root, stages=_fake_stages([]), progress=None, callback=lambda *e: events.append(e[:2]))
     assert events == [("start", "a"), ("end", "a"), ("start", "b"), ("end", "b"), ("start", "c"),
                       ("end", "c")]
+
+
+def test_numpy_in_reports_becomes_json(tmp_path):
+    import numpy as np
+
+    root = _session(tmp_path)
+    stages = _fake_stages([])
+    st = stages[0]
+    stages[0] = Stage(st.name, st.settings, st.inputs, st.outputs,
+                      lambda ctx: (st.run(ctx)[0] | {"rms": np.float64(0.25), "per": np.arange(3)},
+                                   {"t": np.float32(0.5)}), tables=st.tables)
+    res = run_session(root, stages=stages, progress=None)
+    assert res["stages"][0]["report"] == {"chars": 2, "rms": 0.25, "per": [0, 1, 2]}
+    json.dumps(res)  # the run summary is plain JSON
+    rep = json.loads((root / "output" / "reports" / "a.json").read_text())
+    assert rep["timings"] == {"t": 0.5}

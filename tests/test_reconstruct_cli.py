@@ -40,8 +40,8 @@ def test_detections_file_to_trc(session, tmp_path, capsys):
                        session / "truth" / "calibration.toml", "-o", out, "--fps", 120)
     assert code == 1 and "already exists" in err
     code, text, err = run(capsys, "reconstruct", session / "capture" / "detections.csv", "--calibration",
-                          session / "truth" / "calibration.toml", "-o", out, "--fps", 120, "--force", "--json",
-                          "--max-spline-gap", 4)
+                          session / "truth" / "calibration.toml", "-o", out, "--fps", 120, "--force",
+                          "--json", "--max-spline-gap", 4)
     assert code == 0, err
     rep = json.loads(text)
     assert rep["options"]["max_spline_gap"] == 4 and rep["output"] == str(out)
@@ -53,8 +53,9 @@ def test_with_template_and_c3d(session, tmp_path, capsys):
     pytest.importorskip("mocap.io.c3d")
     out = tmp_path / "m.c3d"
     code, text, err = run(capsys, "reconstruct", session / "capture" / "detections.csv", "--calibration",
-                          session / "truth" / "calibration.toml", "-o", out, "--fps", 120, "--markerset",
-                          session / "truth" / "markerset.toml", "--skeleton", session / "truth" / "skeleton.bvh")
+                          session / "truth" / "calibration.toml", "-o", out, "--fps", 120,
+                          "--markerset", session / "truth" / "markerset.toml",
+                          "--skeleton", session / "truth" / "skeleton.bvh")
     assert code == 0, err
     from mocap.io.markers_file import read_markers
 

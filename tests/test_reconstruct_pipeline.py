@@ -58,8 +58,8 @@ def test_labelled_session(labelled):
     rep = res.report
     json.dumps(rep)
     assert rep["input"]["labelled"] and rep["points"]["total"] == len(res.points)
-    assert set(rep["residuals_per_camera"]) == set(read_calibration(labelled / "truth" / "calibration.toml")[0]
-                                                   .names)
+    rig, _ = read_calibration(labelled / "truth" / "calibration.toml")
+    assert set(rep["residuals_per_camera"]) == set(rig.names)
     for k in ("markers", "gaps_filled", "ghosts_rejected", "timings_s"):
         assert k in rep
     assert "tracking" not in res.timings  # labelled input skips tracking and labelling

@@ -75,8 +75,9 @@ def test_noise_reaches_the_cramer_rao_bound(rig):
     rms = np.sqrt(np.mean(err ** 2))
     # the bound: sigma^2 trace((J^T J)^-1), J the Jacobian of the pixels with respect to the point
     eps = 1e-6
-    J = np.stack([(cv_project(rig, X + eps * np.eye(3)[k]) - cv_project(rig, X - eps * np.eye(3)[k])) / (2 * eps)
-                  for k in range(3)], axis=-1).reshape(n, -1, 3)
+    e3 = np.eye(3) * eps
+    J = np.stack([(cv_project(rig, X + e3[k]) - cv_project(rig, X - e3[k])) / (2 * eps) for k in range(3)],
+                 axis=-1).reshape(n, -1, 3)
     crlb = 0.2 * np.sqrt(np.mean(np.trace(np.linalg.inv(np.einsum("pki,pkj->pij", J, J)), axis1=1, axis2=2)))
     assert rms < 1.05 * crlb, (rms, crlb)
     # RMS (2D) reprojection residual: sqrt(2) sigma, times sqrt((2C - 3) / 2C) for the 3 fitted unknowns

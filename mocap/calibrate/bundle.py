@@ -208,39 +208,45 @@ def _weights(e: np.ndarray, loss: str, k: float):
 
 
 class _Seg:
-    """Sums of rows grouped by an index in [0, n): sorted once, then ``np.add.reduceat`` (``np.add.at`` is
+    """Sums of consecutive rows grouped by a sorted index in [0, n) (``np.add.reduceat``; ``np.add.at`` is
     an order of magnitude slower)."""
 
     def __init__(self, index: np.ndarray, n: int):
-        self.order = np.argsort(index, kind="stable")
-        srt = index[self.order]
-        self.uniq, self.starts = np.unique(srt, return_index=True)
+        self.uniq, self.starts = np.unique(index, return_index=True)
         self.n = n
 
     def sum(self, values: np.ndarray) -> np.ndarray:
         out = np.zeros((self.n,) + values.shape[1:])
-        if len(self.order):
-            out[self.uniq] = np.add.reduceat(values[self.order], self.starts, axis=0)
+        if len(values):
+            out[self.uniq] = np.add.reduceat(values, self.starts, axis=0)
         return out
 
 
 class _Part:
-    """One kind of observation (board corners or wand markers) in the normal equations."""
+    """One kind of observation (board corners or wand markers) in the normal equations; the observations
+    must be sorted by (point, camera), so every point's and every (point, camera) pair's rows are
+    consecutive."""
 
     def __init__(self, cam, point, n_points, size, C):
         self.size, self.n_points, self.C = size, n_points, C
-        self.by_cam = _Seg(cam, C)
+        self.cam_rows = [np.flatnonzero(cam == c) for c in range(C)]
         self.by_point = _Seg(point, n_points)
         self.by_pair = _Seg(point.astype(np.int64) * C + cam, n_points * C)
 
     def accumulate(self, r, Jc, Jp, w):
         wr = w[:, None] * r
-        wJcT = np.swapaxes(w[:, None, None] * Jc, 1, 2)  # (N, 15, 2)
+        Hc = np.zeros((self.C, N_CAM, N_CAM))
+        gc = np.zeros((self.C, N_CAM))
+        for c, rows in enumerate(self.cam_rows):  # one matrix product per camera
+            if len(rows):
+                J = Jc[rows].reshape(-1, N_CAM)
+                ww = np.repeat(w[rows], 2)
+                Hc[c] = (J * ww[:, None]).T @ J
+                gc[c] = J.T @ wr[rows].reshape(-1)
         JpT = np.swapaxes(Jp, 1, 2)
-        Hc = self.by_cam.sum(wJcT @ Jc)
-        gc = self.by_cam.sum(np.einsum("nir,nr->ni", np.swapaxes(Jc, 1, 2), wr))
         Hp = self.by_point.sum((w[:, None, None] * JpT) @ Jp)
         gp = self.by_point.sum(np.einsum("nir,nr->ni", JpT, wr))
+        wJcT = np.swapaxes(Jc, 1, 2) * w[:, None, None]
         B = self.by_pair.sum(wJcT @ Jp).reshape(self.n_points, self.C, N_CAM, self.size)
         return Hc, gc, Hp, gp, B
 
@@ -277,6 +283,13 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
     free = np.asarray(prob.cam_free, bool)
     fidx = np.flatnonzero(free.reshape(-1))
     b, w = prob.board, prob.wand
+    order_b = order_w = None
+    if b is not None and len(b.cam):
+        order_b = np.lexsort((b.cam, b.pose))
+        b = BoardObs(b.cam[order_b], b.pose[order_b], b.obj[order_b], b.xy[order_b])
+    if w is not None and len(w.cam):
+        order_w = np.lexsort((w.cam, w.frame))
+        w = WandObs(w.cam[order_w], w.frame[order_w], w.offset[order_w], w.xy[order_w])
     F = prob.wand_c.shape[0]
     d0 = prob.wand_d
     e1, e2 = _basis(d0) if F else (np.zeros((0, 3)), np.zeros((0, 3)))
@@ -372,8 +385,14 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
             status = "converged"
             break
     final = residuals(cams, poses, wv, False)
-    rb = final[0] if parts and parts[0][0] == "b" else np.zeros((0, 2))
-    rw = final[-1] if parts and parts[-1][0] == "w" else np.zeros((0, 2))
+    rb = np.zeros((0, 2))
+    rw = np.zeros((0, 2))
+    if parts and parts[0][0] == "b":
+        rb = np.empty_like(final[0])
+        rb[order_b] = final[0]  # back in the caller's order
+    if parts and parts[-1][0] == "w":
+        rw = np.empty_like(final[-1])
+        rw[order_w] = final[-1]
     wd = d0 + wv[:, 3:4] * e1 + wv[:, 4:5] * e2 if F else np.zeros((0, 3))
     if F:
         wd = wd / np.linalg.norm(wd, axis=1, keepdims=True)

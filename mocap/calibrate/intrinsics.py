@@ -97,36 +97,51 @@ def calibrate_intrinsics(obj_points: list[np.ndarray], img_points: list[np.ndarr
     obj = [np.ascontiguousarray(o, np.float32).reshape(-1, 1, 3) for o in obj_points]
     img = [np.ascontiguousarray(p, np.float32).reshape(-1, 1, 2) for p in img_points]
     used = np.ones(V, bool)
-    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-10)
     K = None if K0 is None else np.array(K0, np.float64)
-    dist = np.zeros(5)
+    rv = np.full((V, 3), np.nan)
+    tv = np.full((V, 3), np.nan)
+    view_rms = np.full(V, np.nan)
     for _ in range(max_rounds + 1):
         idx = np.flatnonzero(used)
         K_in = np.array(K if K is not None else np.eye(3), np.float64)
-        rms, K_out, d_out, _, _ = cv2.calibrateCamera([obj[i] for i in idx], [img[i] for i in idx],
-                                                      (int(size[0]), int(size[1])), K_in, np.zeros(5),
-                                                      flags=flags, criteria=crit)
-        K_new, dist = np.array(K_out, np.float64), np.array(d_out, np.float64).reshape(-1)[:5]
-        view_rms, rv, tv = _all_views(obj_points, img_points, K_new, dist)
-        med = float(np.nanmedian(view_rms[used]))
+        _, K_out, d_out, rvecs, tvecs = cv2.calibrateCamera([obj[i] for i in idx], [img[i] for i in idx],
+                                                            (int(size[0]), int(size[1])), K_in, np.zeros(5),
+                                                            flags=flags, criteria=crit)
+        K, dist = np.array(K_out, np.float64), np.array(d_out, np.float64).reshape(-1)[:5]
+        rv[idx] = np.array(rvecs).reshape(-1, 3)
+        tv[idx] = np.array(tvecs).reshape(-1, 3)
+        view_rms[idx] = _view_errors([obj_points[i] for i in idx], [img_points[i] for i in idx], K, dist,
+                                     rv[idx], tv[idx])
+        med = float(np.median(view_rms[idx]))
         bad = used & ~(view_rms <= max(outlier_factor * med, outlier_floor_px))
-        K = K_new
         if not bad.any() or used.sum() - bad.sum() < 3:
             break
         used &= ~bad
-        if K0 is not None:
-            flags |= cv2.CALIB_USE_INTRINSIC_GUESS
-    view_rms, rv, tv = _all_views(obj_points, img_points, K, dist)
-    rms = float(np.sqrt(np.nanmean(view_rms[used] ** 2)))
-    return IntrinsicsFit(K, dist, rms, used, view_rms, rv, tv)
-
-
-def _all_views(obj_points, img_points, K, dist):
-    V = len(obj_points)
-    view_rms = np.full(V, np.nan)
-    rv, tv = np.full((V, 3), np.nan), np.full((V, 3), np.nan)
-    for i in range(V):  # one solvePnP per view: a handful to a few hundred per camera
+        flags |= cv2.CALIB_USE_INTRINSIC_GUESS  # the next round starts from this one
+    # the dropped views: their poses and errors with the final intrinsics
+    for i in np.flatnonzero(~used):
         r, t, e = view_pose(obj_points[i], img_points[i], K, dist)
         if r is not None:
             rv[i], tv[i], view_rms[i] = r, t, e
-    return view_rms, rv, tv
+    rms = float(np.sqrt(np.mean(view_rms[used] ** 2)))
+    return IntrinsicsFit(K, dist, rms, used, view_rms, rv, tv)
+
+
+def _view_errors(obj_points, img_points, K, dist, rv, tv) -> np.ndarray:
+    """RMS reprojection error (px) of each view at its pose, all views projected at once."""
+    from mocap.calibrate.bundle import rotation_matrix
+
+    n = np.array([len(o) for o in obj_points])
+    view = np.repeat(np.arange(len(n)), n)
+    obj = np.concatenate(obj_points).astype(np.float64)
+    img = np.concatenate(img_points).astype(np.float64)
+    Xc = np.einsum("nij,nj->ni", rotation_matrix(rv)[view], obj) + tv[view]
+    x, y = Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2]
+    k1, k2, p1, p2, k3 = dist
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    e2 = (K[0, 0] * xd + K[0, 1] * yd + K[0, 2] - img[:, 0]) ** 2 + (K[1, 1] * yd + K[1, 2] - img[:, 1]) ** 2
+    return np.sqrt(np.bincount(view, e2, len(n)) / n)

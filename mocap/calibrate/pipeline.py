@@ -227,6 +227,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     intr_rms = [None] * C
     views_used = [0] * C
     used_views: list[set] = [set() for _ in range(C)]
+    fit_poses: dict = {}  # (camera, view): (rvec, tvec, rms) from calibrateCamera
     refine = opt.refine_intrinsics
     if refine is None:
         refine = intrinsics is None or wand is not None
@@ -258,6 +259,8 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
             intr_rms[i] = fit.rms
             views_used[i] = int(fit.used.sum())
             used_views[i] = {v.name for v, u in zip(cv.views, fit.used, strict=True) if u}
+            for v, r_, t_, e_ in zip(cv.views, fit.rvecs, fit.tvecs, fit.view_rms, strict=True):
+                fit_poses[(i, v.name)] = (r_, t_, e_)
             if views_used[i] < opt.min_views:
                 raise MocapError(f"camera {n}: only {views_used[i]} board views left after dropping outliers "
                                  f"(at least {opt.min_views} needed)")
@@ -303,7 +306,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         for v in cv.views:
             if v.name not in used_views[i]:
                 continue
-            r, tv, e = view_pose(P[v.ids], v.xy, K[i], dist[i])
+            r, tv, e = fit_poses.get((i, v.name)) or view_pose(P[v.ids], v.xy, K[i], dist[i])
             if r is None or not e < 10.0 * opt.robust_scale_px + 5.0:
                 continue
             view_T[(i, v.name)] = rt_to_T(r, tv)

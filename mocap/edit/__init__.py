@@ -6,7 +6,8 @@ new one; nothing is modified in place. See ``docs/editing.md``.
 - space: `rotate`, `translate`, `scale` (``mocap.edit.spatial``), `mirror` (``mocap.edit.mirroring``)
 - motion warping: `warp`, `Key`, `pose_keys` (``mocap.edit.warping``)
 - signal processing: `butterworth`, `savgol`, `gaussian`, `median` (``mocap.edit.filters``) and
-  `filter_markers` for (F, M, 3) marker arrays with NaN gaps (``mocap.edit.markers``)
+  `filter_markers` for (F, M, 3) marker arrays with NaN gaps and `filter_marker_take` for `Markers`
+  (``mocap.edit.markers``)
 - scripts: `run_script` (``mocap.edit.script``)
 
 Frames count from 0; ranges are inclusive; lengths are in the motion's units (metres inside the library),
@@ -23,7 +24,7 @@ _WHERE = {
     "rotate": "spatial", "translate": "spatial", "scale": "spatial", "mirror": "mirroring",
     "warp": "warping", "Key": "warping", "pose_keys": "warping",
     "butterworth": "filters", "savgol": "filters", "gaussian": "filters", "median": "filters",
-    "filter_markers": "markers", "run_script": "script",
+    "filter_markers": "markers", "filter_marker_take": "markers", "run_script": "script",
 }
 
 __all__ = sorted(_WHERE)

@@ -344,13 +344,14 @@ def _param(params: dict, group: str, key: str):
 
 
 def _first_number(v) -> float | None:
-    if v is None:
+    """The first value of a numeric parameter, None where absent, empty, characters or not finite."""
+    if v is None or isinstance(v, list):
         return None
     a = np.asarray(v, dtype=np.float64).reshape(-1)
-    return float(a[0]) if a.size else None
+    return float(a[0]) if a.size and math.isfinite(a[0]) else None
 
 
-def _labels(params, n: int) -> list[str]:
+def _labels(params, n: int, name: str) -> list[str]:
     labels: list[str] = []
     for key in ["LABELS"] + [f"LABELS{i}" for i in range(2, 1000)]:
         v = _param(params, "POINT", key)
@@ -358,6 +359,8 @@ def _labels(params, n: int) -> list[str]:
             if key != "LABELS":
                 break
             continue
+        if not isinstance(v, list):
+            raise FormatError(name, f"POINT:{key} holds numbers, expected the markers' names (characters)")
         labels += [str(x).strip() for x in v]
     labels = labels[:n] + [""] * (n - len(labels))
     out: list[str] = []
@@ -372,18 +375,27 @@ def _labels(params, n: int) -> list[str]:
     return out
 
 
+def _text_param(params: dict, group: str, key: str) -> str:
+    """The first string of a character parameter ('' where absent or not characters)."""
+    v = _param(params, group, key)
+    return str(v[0]).strip() if isinstance(v, list) and v else ""
+
+
 def _two_words(v) -> int | None:
     """A 32-bit frame number stored as two 16-bit words (low, high), as TRIAL:ACTUAL_*_FIELD are."""
-    if v is None:
+    if v is None or isinstance(v, list):
         return None
-    a = np.asarray(v, dtype=np.int64).reshape(-1)
-    if a.size == 0:
+    f = np.asarray(v, dtype=np.float64).reshape(-1)
+    if f.size == 0 or not np.isfinite(f[:2]).all():
         return None
+    a = f[:2].astype(np.int64)
     return int(a[0] & 0xFFFF) + (int(a[1] & 0xFFFF) << 16 if a.size > 1 else 0)
 
 
 def _units(params, name: str) -> str:
     v = _param(params, "POINT", "UNITS")
+    if v is not None and not isinstance(v, list):
+        raise FormatError(name, "POINT:UNITS holds numbers, expected characters (mm, cm, m or in)")
     text = (str(v[0]) if v else "").strip()
     if not text:
         return "mm"
@@ -437,29 +449,46 @@ def read_c3d_info(path: str | os.PathLike, *, up: str = "z") -> tuple[Markers, d
     long_frames = _first_number(_param(params, "POINT", "LONG_FRAMES"))
     if start_field is not None and end_field is not None and end_field >= start_field:
         declared = max(declared, end_field - start_field + 1)
-    if long_frames is not None and long_frames > 0:
+    if long_frames is not None and math.isfinite(long_frames) and long_frames > 0:
         declared = max(declared, int(long_frames))
+    point_frames = _first_number(_param(params, "POINT", "FRAMES"))
+    if declared == 0 and point_frames:  # a header without a frame range: POINT:FRAMES (16 bits, unsigned)
+        declared = int(point_frames) & 0xFFFF
     if data_start <= header.parameter_block or (data_start - 1) * 512 > len(data):
         raise FormatError(name, f"bad C3D file: data starts at block {data_start}, expected after the "
                                 f"parameter section and within the file ({len(data)} bytes)")
     elem = 4 if scale < 0 else 2
     # A frame is 4 words per point and the header's analog samples per frame (the header's count, not
     # ANALOG:USED x ANALOG:RATE / POINT:RATE: files without ANALOG:RATE, such as c3d.org's sample 28, are
-    # misaligned by readers that derive it, ezc3d 1.7 among them).
-    per_frame = (4 * n_points + header.analog_per_frame) * elem
-    avail = (len(data) - (data_start - 1) * 512) // per_frame if per_frame else declared
+    # misaligned by readers that derive it, ezc3d 1.7 among them); the parameters' count only where the
+    # header's does not match the size of the data section and theirs does.
+    analog = header.analog_per_frame
+    data_bytes = len(data) - (data_start - 1) * 512
+    per_frame = (4 * n_points + analog) * elem
+
+    def fits_exactly(words: int) -> bool:  # the declared frames fill the data section (to its last block)
+        return 0 <= data_bytes - declared * (4 * n_points + words) * elem < 512
+
+    if declared and not fits_exactly(analog):  # the header's analog count disagrees with the file's size:
+        used = _first_number(_param(params, "ANALOG", "USED"))  # take the parameters' count if it agrees
+        arate = _first_number(_param(params, "ANALOG", "RATE"))
+        if used is not None and arate and arate > 0:
+            alt = int(used) * max(1, int(round(arate / rate)))
+            if fits_exactly(alt):
+                analog, per_frame = alt, (4 * n_points + alt) * elem
+    avail = data_bytes // per_frame if per_frame else declared
     if avail < declared:
         raise FormatError(name, f"truncated C3D file: {declared} frames declared, the data section holds "
                                 f"{avail} ({len(data)} bytes)")
     n_frames = declared
-    xyz, resid = decode_points(data, header, n_points, n_frames, scale, data_start)
+    xyz, resid = decode_points(data, header, n_points, n_frames, scale, data_start, analog)
     k = UNITS[units]
     pos = xyz * k
     if up == "y":  # (x, y, z) file -> (x, -z, y): +90 degrees about x, exact
         pos = pos[..., [0, 2, 1]] * np.array([1.0, -1.0, 1.0])
     frames = first + np.arange(n_frames, dtype=np.int64)
-    markers = Markers(tuple(_labels(params, n_points)), pos, rate, frames, residuals=resid * k)
-    screen = [str((_param(params, "POINT", k) or [""])[0]).strip() for k in ("X_SCREEN", "Y_SCREEN")]
+    markers = Markers(tuple(_labels(params, n_points, name)), pos, rate, frames, residuals=resid * k)
+    screen = [_text_param(params, "POINT", k) for k in ("X_SCREEN", "Y_SCREEN")]
     info = {
         "format": "c3d",
         "units": units,
@@ -471,7 +500,7 @@ def read_c3d_info(path: str | os.PathLike, *, up: str = "z") -> tuple[Markers, d
         "first_frame": int(first),
         "frames": n_frames,
         "points": n_points,
-        "analog_per_frame": header.analog_per_frame,
+        "analog_per_frame": analog,
         "screen_axes": None if not any(screen) else {"x": screen[0], "y": screen[1]},
     }
     return markers, info
@@ -539,8 +568,8 @@ def write_c3d(path: str | os.PathLike, markers: Markers, *, units: str = "mm", u
         raise ValueError("C3D stores consecutive frames from a first frame; these frame numbers are not "
                          "consecutive (resample or renumber first)")
     first = int(frames[0]) if f else 1
-    if first < 1:
-        raise ValueError(f"C3D frame numbers start at 1 or later, not {first}")
+    if first < 0:
+        raise ValueError(f"C3D frame numbers are 0 or more, not {first}")
     for n in markers.names:
         b = n.encode("utf-8")
         if len(b) > 255 or any(c < 32 for c in b) or n != n.strip():
@@ -585,10 +614,13 @@ def write_c3d(path: str | os.PathLike, markers: Markers, *, units: str = "mm", u
     if f > _MAX_HEADER_FRAME:
         p["POINT"]["LONG_FRAMES"] = _float_param([float(f)])
     p.create_group_if_needed("TRIAL")
-    p["TRIAL"]["ACTUAL_START_FIELD"] = _int_param(_words(first))
-    p["TRIAL"]["ACTUAL_END_FIELD"] = _int_param(_words(first + f - 1))
+    if f:  # an empty take has no frame range (header: first 1, last 0)
+        p["TRIAL"]["ACTUAL_START_FIELD"] = _int_param(_words(first))
+        p["TRIAL"]["ACTUAL_END_FIELD"] = _int_param(_words(first + f - 1))
+    else:
+        first = 1
     p["TRIAL"]["CAMERA_RATE"] = _float_param([markers.rate])
-    c["header"]["points"]["first_frame"] = min(first, _MAX_HEADER_FRAME) - 1  # ezc3d counts from 0
+    c["header"]["points"]["first_frame"] = max(min(first, _MAX_HEADER_FRAME) - 1, 0)  # ezc3d counts from 0
     # ezc3d writes the header and parameters of a take without frames; the frame counts and the point
     # block (as the standard has it) are written below: quicker than handing ezc3d the frames.
     c["data"]["points"] = np.zeros((4, m, 0))

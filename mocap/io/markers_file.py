@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from mocap.errors import UsageError
+from mocap.errors import MocapError, UsageError
 from mocap.markerset import Markers
 
 __all__ = ["FORMATS", "DEFAULT_UP", "marker_format", "read_markers", "read_markers_info", "write_markers"]
@@ -81,7 +81,8 @@ def write_markers(path: str | os.PathLike, markers: Markers, *, units: str = "mm
                   up: str | None = None) -> Path:
     """Write ``markers`` (metres, Z-up) as TRC or C3D by extension, atomically, in ``units`` with ``up``
     vertical (default Y for TRC, Z for C3D). An existing file is kept unless ``overwrite``
-    (`MocapError`). Returns the path."""
+    (`MocapError`). What the format cannot store (a tab in a TRC marker name, non-consecutive frames in a
+    C3D file, an infinite coordinate) is a `MocapError` naming the file. Returns the path."""
     fmt = marker_format(path)
     up = _up(fmt, up)
     if fmt == "trc":
@@ -89,10 +90,14 @@ def write_markers(path: str | os.PathLike, markers: Markers, *, units: str = "mm
 
         if units not in UNITS:
             raise UsageError(f"TRC units must be one of {', '.join(UNITS)}, not {units!r}")
-        return write_trc(path, markers, units=units, up=up, overwrite=overwrite)
-    from mocap.io.c3d import UNITS as C3D_UNITS
-    from mocap.io.c3d import write_c3d
+        writer = write_trc
+    else:
+        from mocap.io.c3d import UNITS
+        from mocap.io.c3d import write_c3d as writer
 
-    if units not in C3D_UNITS:
-        raise UsageError(f"C3D units must be one of {', '.join(C3D_UNITS)}, not {units!r}")
-    return write_c3d(path, markers, units=units, up=up, overwrite=overwrite)
+        if units not in UNITS:
+            raise UsageError(f"C3D units must be one of {', '.join(UNITS)}, not {units!r}")
+    try:
+        return writer(path, markers, units=units, up=up, overwrite=overwrite)
+    except ValueError as e:
+        raise MocapError(f"{path}: cannot write this take as {fmt.upper()}: {e}") from None

@@ -164,16 +164,18 @@ def _open_log(out: Path) -> tuple[logging.Logger, logging.Handler, Path]:
     return logging.getLogger("mocap.pipeline"), handler, path
 
 
+_KEY_WORDS = ("rms", "error", "residual", "complete", "label", "ghost", "gap", "flagged", "per_s")
+
+
 def _headline(report: dict, limit: int = 4) -> dict:
-    """The first few scalar numbers of a report (for the run summary)."""
-    out = {}
-    for k, v in (report or {}).items():
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            continue
-        out[k] = v
-        if len(out) == limit:
-            break
-    return out
+    """A few scalar numbers of a report for the run summary: accuracy-like keys (rms, error, ...) first,
+    then the others, each group in the report's order."""
+    nums = [(k, v) for k, v in (report or {}).items()
+            if isinstance(v, int | float) and not isinstance(v, bool)
+            and not (k.endswith("_s") and not k.endswith("per_s"))]
+    first = [kv for kv in nums if any(w in kv[0] for w in _KEY_WORDS)]
+    rest = [kv for kv in nums if kv not in first]
+    return dict((first + rest)[:limit])
 
 
 def _select(names: list[str], from_stage, to_stage) -> tuple[int, int]:
@@ -302,10 +304,12 @@ def _run_stage(st: Stage, i: int, session: Session, out: Path, manifest: Manifes
         prog.end(i, st.name, "up to date", 0.0)
         return {"name": st.name, "status": "up to date", "seconds": 0.0, "report": entry.get("report"),
                 "headline": _headline(entry.get("report"))}
+    why = _why(entry, settings, hashes, code, same, force)
     # from here the outputs are this run's to (over)write, even if the stage fails half-way
     manifest.set_stage(st.name, {"key": key, "incomplete": True, "owned": outs})
     manifest.save()
-    log.info("%s: running (key %s; settings %s)", st.name, key[:12], json.dumps(settings, sort_keys=True))
+    log.info("%s: running because %s (key %s; settings %s)", st.name, why, key[:12],
+             json.dumps(settings, sort_keys=True))
     prog.start(i, st.name)
     t0 = time.perf_counter()
     options = st.options(settings) if st.options else None
@@ -320,6 +324,9 @@ def _run_stage(st: Stage, i: int, session: Session, out: Path, manifest: Manifes
     seconds = time.perf_counter() - t0
     from mocap.io.atomic import write_bytes_atomic
 
+    # plain JSON from here on (numpy scalars and arrays in a stage's report become numbers and lists)
+    report = json.loads(json.dumps(report or {}, default=_json))
+    timings = json.loads(json.dumps(timings or {}, default=_json))
     (out / "reports").mkdir(exist_ok=True)
     rep = {"stage": st.name, "seconds": seconds, "timings": timings or {}, "report": report or {},
            "settings": settings}
@@ -330,13 +337,35 @@ def _run_stage(st: Stage, i: int, session: Session, out: Path, manifest: Manifes
             raise MocapError(f"{st.name} stage did not write {out / rel}")
         hashes_out[rel] = hasher.file(out / rel)
     manifest.set_stage(st.name, {"key": key, "outputs": hashes_out, "report": report or {}, "raw": raw,
+                                 "inputs": hashes,
                                  "code": code, "settings": settings,
                                  "timings": timings or {}, "seconds": seconds,
                                  "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
     log.info("%s: done in %.2f s; report %s", st.name, seconds, json.dumps(report, default=_json)[:2000])
     head = _headline(report)
     prog.end(i, st.name, "done", seconds, ", ".join(f"{k} {_fmt(v)}" for k, v in head.items()))
-    return {"name": st.name, "status": "done", "seconds": seconds, "report": report, "headline": head}
+    return {"name": st.name, "status": "done", "seconds": seconds, "report": report, "headline": head,
+            "why": why}
+
+
+def _why(entry: dict | None, settings: dict, hashes: dict, code: str, same: bool, force: bool) -> str:
+    """Why a stage runs, for the log: forced, first run, or what changed since the last run."""
+    if force:
+        return "--force"
+    if not entry or entry.get("incomplete"):
+        return "it has not run to completion before"
+    reasons = []
+    if entry.get("settings") != settings:
+        reasons.append("its settings changed")
+    old = entry.get("inputs") or {}
+    changed = sorted(k for k in set(old) | set(hashes) if old.get(k) != hashes.get(k))
+    if changed:
+        reasons.append("input " + ", ".join(changed[:5]) + (" ..." if len(changed) > 5 else "") + " changed")
+    if entry.get("code") != code:
+        reasons.append("its code changed")
+    if not same:
+        reasons.append("an output is missing")
+    return " and ".join(reasons) or "its key changed"
 
 
 def _json(v):

@@ -69,6 +69,11 @@ def _pencil_basis(e: np.ndarray):
     return u, np.cross(e, u)
 
 
+def _mm(A, M):
+    """A (K, 3) @ M (3, n) by broadcasting (BLAS is slow on such tall products, more so on a busy machine)."""
+    return A[:, 0:1] * M[0] + A[:, 1:2] * M[1] + A[:, 2:3] * M[2]
+
+
 def _homog(xn):
     return np.column_stack([xn, np.ones(xn.shape[0])])
 
@@ -82,15 +87,15 @@ def epipolar_pairs(rig: CameraRig, i: int, j: int, frame_a, xn_a, frame_b, xn_b,
     fi = 0.5 * (rig.K[i, 0, 0] + rig.K[i, 1, 1])
     fj = 0.5 * (rig.K[j, 0, 0] + rig.K[j, 1, 1])
     ha, hb = _homog(xn_a), _homog(xn_b)
-    la = ha @ E.T  # lines in camera j of the blobs of camera i
-    pa, qa = la @ u, la @ v
+    la = _mm(ha, E.T)  # lines in camera j of the blobs of camera i
+    pa, qa = _mm(la, u[:, None])[:, 0], _mm(la, v[:, None])[:, 0]
     phi_a = np.arctan2(qa, pa) % np.pi
     # angular half-width from a's own error: |d phi / d a| * tol
     Eu, Ev = (E.T @ u)[:2], (E.T @ v)[:2]
     g = (pa[:, None] * Ev - qa[:, None] * Eu) / np.maximum(pa * pa + qa * qa, 1e-300)[:, None]
     da = np.linalg.norm(g, axis=1) * (tol_px / fi)
     lb = np.cross(np.broadcast_to(t, hb.shape), hb)  # the line through the epipole and b
-    pb, qb = lb @ u, lb @ v
+    pb, qb = _mm(lb, u[:, None])[:, 0], _mm(lb, v[:, None])[:, 0]
     phi_b = np.arctan2(qb, pb) % np.pi
     w = -np.sin(phi_b)[:, None] * u + np.cos(phi_b)[:, None] * v  # d line / d phi
     line = np.cos(phi_b)[:, None] * u + np.sin(phi_b)[:, None] * v
@@ -129,7 +134,7 @@ def epipolar_pairs(rig: CameraRig, i: int, j: int, frame_a, xn_a, frame_b, xn_b,
     # exact test: symmetric epipolar distance in pixels
     l_j = la[ia]
     d_j = np.abs(np.einsum("ki,ki->k", l_j, hb[ib])) / np.hypot(l_j[:, 0], l_j[:, 1]) * fj
-    l_i = hb[ib] @ E
+    l_i = _mm(hb[ib], E)
     d_i = np.abs(np.einsum("ki,ki->k", l_i, ha[ia])) / np.hypot(l_i[:, 0], l_i[:, 1]) * fi
     ok = (d_j < tol_px) & (d_i < tol_px)
     return ia[ok], ib[ok]
@@ -152,7 +157,8 @@ def _midpoints(O1, d1, O2, d2):
 
 def _project_norm(rig_R, rig_t, k, X):
     """Undistorted normalised coordinates and depth of X (K, 3) in camera k."""
-    xc = X @ rig_R[k].T + rig_t[k]
+    Rk = rig_R[k]  # broadcasting, not matmul: BLAS is slow on tall (K, 3) @ (3, 3) products
+    xc = X[:, 0:1] * Rk[:, 0] + X[:, 1:2] * Rk[:, 1] + X[:, 2:3] * Rk[:, 2] + rig_t[k]
     z = xc[:, 2]
     zs = np.where(z > 1e-9, z, 1e-9)
     return xc[:, :2] / zs[:, None], z
@@ -241,9 +247,6 @@ def _two_view_points(rig, frame, camera, xy, xn, epipolar_px, max_residual_px, i
 
 def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, reprojection_px, min_cameras,
                      max_residual_px, outlier_px, iterations) -> CorrespondenceResult:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     frame = np.asarray(frame, np.int64)
     camera = np.asarray(camera, np.int64)
     xy = np.asarray(xy, np.float64)
@@ -257,7 +260,7 @@ def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, repr
     dirs = np.empty((N, 3))
     for c in range(C):
         r = rows_of[c]
-        dirs[r] = _homog(xn[r]) @ R[c]  # R^T [x, y, 1]
+        dirs[r] = _mm(_homog(xn[r]), R[c])  # R^T [x, y, 1]
     stats = {"detections": int(N)}
 
     # 1. epipolar candidates for every camera pair
@@ -294,19 +297,20 @@ def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, repr
     stats["triangles"] = int(tri.shape[0])
 
     # 3. components of the blob graph linked by triangle edges
-    ei = np.concatenate([tri[:, 0], tri[:, 0], tri[:, 1]])
-    ej = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 2]])
-    g = coo_matrix((np.ones(ei.size, np.int8), (ei, ej)), shape=(N, N)).tocsr()
-    _, comp = connected_components(g, directed=False)
-    in_tri = np.zeros(N, bool)
-    in_tri[tri.reshape(-1)] = True
-    comp = np.where(in_tri, comp, -1)
-    members = np.flatnonzero(in_tri)
-    uc, cinv = np.unique(comp[members], return_inverse=True)
-    n_comp = uc.size
-    # a camera seen twice in a component: a conflict
-    cc = np.bincount(cinv * C + camera[members], minlength=n_comp * C).reshape(n_comp, C)
-    conflict = (cc > 1).any(axis=1)
+    members, cinv, conflict = _components(N, C, tri, camera)
+    if conflict.any():
+        # a wrong triangle joining two markers has edges that no other triangle confirms; inside
+        # conflicting components keep only the triangles whose three edges all belong to two triangles
+        t_conf = conflict[cinv[np.searchsorted(members, tri[:, 0])]]
+        ct = tri[t_conf]
+        lo = np.minimum(ct[:, [0, 0, 1]], ct[:, [1, 2, 2]])
+        hi = np.maximum(ct[:, [0, 0, 1]], ct[:, [1, 2, 2]])
+        _, inv, cnt = np.unique(lo * N + hi, return_inverse=True, return_counts=True)
+        strong = (cnt[inv.reshape(-1)].reshape(-1, 3) >= 2).all(axis=1)
+        stats["weak_triangles"] = int((~strong).sum())
+        tri = np.concatenate([tri[~t_conf], ct[strong]])
+        members, cinv, conflict = _components(N, C, tri, camera)
+    n_comp = int(cinv.max()) + 1 if cinv.size else 0
     stats["components"] = int(n_comp)
     stats["conflicts"] = int(conflict.sum())
     views_list = []
@@ -342,6 +346,25 @@ def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, repr
     stats["unused_detections"] = int((assignment < 0).sum())
     return CorrespondenceResult(frames_pt[order], res.xyz[keep][order], res.residual[keep][order],
                                 res.n_cameras[keep][order], V, assignment, stats)
+
+
+def _components(N, C, tri, camera):
+    """Connected components of the blobs joined by the edges of triangles ``tri`` (T, 3): (members (sorted
+    blob rows), component index of each member, conflict (n_comp,) bool: a camera twice in it)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    ei = np.concatenate([tri[:, 0], tri[:, 0], tri[:, 1]])
+    ej = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 2]])
+    g = coo_matrix((np.ones(ei.size, np.int8), (ei, ej)), shape=(N, N)).tocsr()
+    _, comp = connected_components(g, directed=False)
+    in_tri = np.zeros(N, bool)
+    in_tri[tri.reshape(-1)] = True
+    members = np.flatnonzero(in_tri)
+    _, cinv = np.unique(comp[members], return_inverse=True)
+    n_comp = int(cinv.max()) + 1 if cinv.size else 0
+    cc = np.bincount(cinv * C + camera[members], minlength=n_comp * C).reshape(n_comp, C)
+    return members, cinv.reshape(-1), (cc > 1).any(axis=1)
 
 
 def _triangulate_views(rig, V, xn, xy, min_cameras, outlier_px, iterations):

@@ -78,7 +78,7 @@ class LabelOptions:
     short_length: int = 10
     eval_frames: int = 120
     swap_min_frames: int = 3
-    max_nodes: int = 200_000
+    max_nodes: int = 20_000
     max_gap: int = 240
     pred_tol: float = 0.03
     pred_growth: float = 0.0005
@@ -215,54 +215,71 @@ class _Seed:
         units += [np.array([a]) for a in np.flatnonzero(~grouped)]
         hyps = [self._hypotheses(u) for u in units]
         self.units, self.hyps = units, hyps
+        # Units whose best hypothesis has a symmetric twin (the same trajectories in another order at
+        # about the same cost, e.g. a rectangle of head markers turned half round) go after the others.
+        self.twin = []
+        for hs in hyps:
+            twin = False
+            if hs and (hs[0][0] >= 0).sum() >= 2:
+                key = set(hs[0][0][hs[0][0] >= 0].tolist())
+                twin = any(set(h[h >= 0].tolist()) == key and c - hs[0][1] < 1.0
+                           for h, c in hs[1:] if (h >= 0).sum() == len(key))
+            self.twin.append(twin)
+        self.hmat = [np.array([h for h, _ in hs], dtype=np.int64).reshape(len(hs), u.size)
+                     for hs, u in zip(hyps, units, strict=True)]
+        self.hcost = [np.array([c for _, c in hs], dtype=np.float64) for hs in hyps]
         asg = np.full(self.m, -1, dtype=np.int64)
-        self._dfs_units(asg, list(range(len(units))), 0.0)
+        opts = {v: np.arange(len(hyps[v])) for v in range(len(units))}
+        self._dfs_units(asg, opts, 0.0)
         if self.best is None:
             return np.full(self.m, -1, dtype=np.int64)
         return self.best
 
-    def _consistent(self, asg: np.ndarray, unit: np.ndarray, h: np.ndarray) -> bool:
-        used = asg[asg >= 0]
-        hv = h[h >= 0]
-        if np.isin(hv, used).any():
-            return False
-        placed = np.flatnonzero(asg >= 0)
-        if not placed.size:
-            return True
-        mk = unit[h >= 0]
-        return bool(self.compat[mk[:, None], placed[None, :], hv[:, None], asg[placed][None, :]].all())
+    def _filter(self, v: int, idx: np.ndarray, unit: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """The hypotheses ``idx`` of unit ``v`` consistent with ``unit`` placed as ``h``."""
+        sel = h >= 0
+        if not sel.any() or not idx.size:
+            return idx
+        mk, hv = unit[sel], h[sel]
+        hm = self.hmat[v][idx]  # (n, k)
+        valid = hm >= 0
+        used = np.zeros(self.c + 1, dtype=bool)
+        used[hv] = True
+        clash = (used[hm] & valid).any(axis=1)
+        uv = self.units[v]
+        comp = self.compat[uv[None, :, None], mk[None, None, :], hm[:, :, None], hv[None, None, :]]
+        good = (comp | ~valid[:, :, None]).all(axis=(1, 2)) & ~clash
+        return idx[good]
 
-    def _dfs_units(self, asg: np.ndarray, todo: list[int], cost: float) -> None:
+    def _dfs_units(self, asg: np.ndarray, opts: dict, cost: float) -> None:
         self.nodes += 1
         if self.nodes > self.opt.max_nodes or self.best_cost <= self.floor:
             return
-        if not todo:
+        if not opts:
             if cost < self.best_cost:
                 self.best_cost, self.best = cost, asg.copy()
             return
-        # Options still open for every remaining unit (consistent with what is placed).
-        opts = {}
         bound = cost
-        for u in todo:
-            unit = self.units[u]
-            o = [(h, c) for h, c in self.hyps[u] if c + cost < self.best_cost and self._consistent(asg, unit, h)]
-            opts[u] = o
-            bound += o[0][1] if o else _MISS * unit.size
+        for v, idx in opts.items():
+            bound += float(self.hcost[v][idx].min()) if idx.size else _MISS * self.units[v].size
         if bound >= self.best_cost:
             return
-        # Largest unit first, then the fewest options.
-        u = min(todo, key=lambda v: (-self.units[v].size, len(opts[v])))
-        rest = [v for v in todo if v != u]
+        # Units without a symmetric twin first, largest first, then the fewest options.
+        u = min(opts, key=lambda v: (self.twin[v], -self.units[v].size, opts[v].size))
         unit = self.units[u]
         trunk = bool(self.tpl.upright[unit].any())
-        for h, c in opts[u]:
+        rest = {v: i for v, i in opts.items() if v != u}
+        for k in opts[u]:
+            c = float(self.hcost[u][k])
             if cost + c >= self.best_cost:
                 break
+            h = self.hmat[u][k]
             asg[unit] = h
             if trunk and not self._trunk_ok(asg):
                 asg[unit] = -1
                 continue
-            self._dfs_units(asg, rest, cost + c)
+            sub = {v: self._filter(v, i, unit, h) for v, i in rest.items()}
+            self._dfs_units(asg, sub, cost + c)
             asg[unit] = -1
             if self.nodes > self.opt.max_nodes or self.best_cost <= self.floor:
                 return

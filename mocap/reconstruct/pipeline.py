@@ -88,7 +88,8 @@ def align_cameras(detections: Detections, rig: CameraRig) -> Detections:
 def _residual_m(rig: CameraRig, xyz: np.ndarray, error: np.ndarray, used: np.ndarray) -> np.ndarray:
     """RMS over the used views of the point's distance from the view's ray (pixel error * depth / f)."""
     R, t = np.asarray(rig.R), np.asarray(rig.tvec)
-    depth = xyz @ R[:, 2, :].T + t[:, 2]
+    Rz = R[:, 2, :]
+    depth = xyz[:, 0:1] * Rz[:, 0] + xyz[:, 1:2] * Rz[:, 1] + xyz[:, 2:3] * Rz[:, 2] + t[:, 2]
     f = 0.5 * (rig.K[:, 0, 0] + rig.K[:, 1, 1])
     d = np.where(used, error * depth / f, 0.0)
     n = used.sum(axis=1)

@@ -104,8 +104,8 @@ class _Cams:
     def to_camera(self, X):
         """Camera coordinates (3 arrays (P, C)) of world points X (P, 3)."""
         C = self.R.shape[0]
-        xc = np.ascontiguousarray(X) @ self._W
-        xc += self._b
+        W = self._W  # broadcasting, not matmul: BLAS is slow on tall (P, 3) @ (3, 3C) products
+        xc = X[:, 0:1] * W[0] + X[:, 1:2] * W[1] + X[:, 2:3] * W[2] + self._b
         return xc[:, :C], xc[:, C:2 * C], xc[:, 2 * C:]
 
     def pixels(self, x, y):

@@ -16,6 +16,8 @@ import numpy as np
 
 from mocap.solve._segment_math import axis_rotation
 
+_DEBUG = False
+
 
 def _fk(parents, local, root_pos, offsets):
     F, n = local.shape[:2]
@@ -42,7 +44,7 @@ def _cost(plan, parents, local, root_pos, offsets, moff, y, w, mu, theta, prior)
 
 
 def bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w, bones, fit_markers, mu, prior_o,
-                  prior_d, iterations=10, damping=1e-6):
+                  prior_d, iterations=10, damping=1e-6, tol=1e-7, max_turn=np.inf):
     """Returns refined (local (F, J, 3, 3), root_pos {j: (F, 3)}, offsets (J, 3), moff (M, 3), costs)."""
     F, n = local.shape[:2]
     M = y.shape[1]
@@ -61,6 +63,7 @@ def bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w, bones, fi
         else:
             cols += [(j, "c", k) for k in range(ax.shape[0])]
     D = len(cols)
+    rot_cols = np.array([c for c, (_, kind, _) in enumerate(cols) if kind != "t"], dtype=np.int64)
     bone_col = {k: 3 * i for i, k in enumerate(bones)}
     nb = 3 * len(bones)
     P = nb + (3 * M if fit_markers else 0)
@@ -76,6 +79,7 @@ def bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w, bones, fi
         return np.concatenate([o[bones].ravel()] + ([d.ravel()] if fit_markers else []))
 
     sw = np.sqrt(w)
+    lam = damping
     costs = [_cost(plan, parents, local, root_pos, offsets, moff, y, w, mu, theta_of(offsets, moff), prior)]
     for _ in range(iterations):
         rw, pw = _fk(parents, local, root_pos, offsets)
@@ -112,31 +116,37 @@ def bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w, bones, fi
         jg = jg.reshape(F, 3 * M, P)
         rr = r.reshape(F, 3 * M)
         hpp = np.matmul(jp.swapaxes(1, 2), jp)
-        hpp[:, np.arange(D), np.arange(D)] += damping
         hpg = np.matmul(jp.swapaxes(1, 2), jg)
         gp = np.einsum("fkd,fk->fd", jp, rr)
         hgg = np.einsum("fkp,fkq->pq", jg, jg)
         theta = theta_of(offsets, moff)
         gg = np.einsum("fkp,fk->p", jg, rr) + mu * (theta - prior)
-        hgg[np.diag_indices(P)] += mu + damping
-        x = np.linalg.solve(hpp, np.concatenate([hpg, gp[..., None]], axis=2))  # (F, D, P + 1)
-        s = hgg - np.einsum("fdp,fdq->pq", hpg, x[..., :P])
-        b = -gg + np.einsum("fdp,fd->p", hpg, x[..., P])
-        dg = np.linalg.solve(s, b)
-        dp = -x[..., P] - np.einsum("fdp,p->fd", x[..., :P], dg)
-        step = 1.0
-        for _ in range(6):
-            new = _apply(plan, parents, cols, rw, local, root_pos, offsets, moff, dp * step, dg * step, bones,
-                         fit_markers, nb)
+        hgg[np.diag_indices(P)] += mu
+        accepted = False
+        for _ in range(8):  # Levenberg-Marquardt: raise the damping until the cost goes down
+            hpp_l = hpp.copy()
+            hpp_l[:, np.arange(D), np.arange(D)] += lam
+            x = np.linalg.solve(hpp_l, np.concatenate([hpg, gp[..., None]], axis=2))  # (F, D, P + 1)
+            s = hgg + lam * np.eye(P) - np.einsum("fdp,fdq->pq", hpg, x[..., :P])
+            b = -gg + np.einsum("fdp,fd->p", hpg, x[..., P])
+            dg = np.linalg.solve(s, b)
+            dp = -x[..., P] - np.einsum("fdp,p->fd", x[..., :P], dg)
+            # A per-frame trust region: no joint turns by more than max_turn radians in one step (a frame
+            # far from its solution must not make the whole step fail).
+            big = np.abs(dp[:, rot_cols]).max(axis=1) if rot_cols.size else np.zeros(F)
+            dp = dp * np.minimum(1.0, max_turn / np.maximum(big, 1e-300))[:, None]
+            new = _apply(plan, parents, cols, rw, local, root_pos, offsets, moff, dp, dg, bones, fit_markers,
+                         nb)
             c_new = _cost(plan, parents, *new, y, w, mu, theta_of(new[2], new[3]), prior)
             if c_new < costs[-1]:
                 local, root_pos, offsets, moff = new
                 costs.append(c_new)
+                lam = max(lam / 4.0, 1e-9)
+                if _DEBUG: print("it", len(costs) - 1, "lam", lam, "cost", c_new)
+                accepted = True
                 break
-            step *= 0.5
-        else:
-            break
-        if costs[-2] - costs[-1] < 1e-10 * costs[-2]:
+            lam *= 6.0
+        if not accepted or costs[-2] - costs[-1] < tol * costs[-2]:
             break
     return local, root_pos, offsets, moff, costs
 

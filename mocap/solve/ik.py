@@ -79,7 +79,8 @@ class IKOptions:
     move_tol: converged when an accepted step moves the markers by less than this (m, RMS over the
     weighted markers, from the linearisation);
     x_tol: or when its largest component is below this (rad or m).
-    chunk: frames per compiled batch (takes shorter than that use a power-of-two bucket).
+    chunk: frames per compiled batch (takes shorter than that use a power-of-two bucket); small_chunk
+    the batch of the frames that need more iterations.
     """
 
     robust_scale: float = 0.03
@@ -222,7 +223,14 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     import jax.numpy as jnp
 
     from mocap.kinematics import forward_kinematics
-    from mocap.rotations import quat_apply, quat_conj, quat_from_rotvec, quat_mul, quat_to_euler, quat_to_rotvec
+    from mocap.rotations import (
+        quat_apply,
+        quat_conj,
+        quat_from_rotvec,
+        quat_mul,
+        quat_to_euler,
+        quat_to_rotvec,
+    )
 
     sk = model.skeleton
     J, D = sk.n_joints, model.n_dofs
@@ -276,6 +284,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         lo_j = jnp.asarray(np.where(np.isfinite(lo), lo, -1e9))
         hi_j = jnp.asarray(np.where(np.isfinite(hi), hi, 1e9))
         signs = jnp.asarray(lim.signs)
+        lim_e = jnp.asarray(np.array([[_SAME[c] for c in o.upper()] for o in lim.orders]))
     else:
         use_limits = False
     lim_w = float(opts.limit_weight)
@@ -296,81 +305,21 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     gsel = jnp.asarray(gsel)
     eye = jnp.eye(D)
 
-    # Normal equations from subtree moments (no Jacobian matrix is formed). Parameters come in blocks:
-    # a joint's rotation parameters (Jacobian block -[x - p_j]_x in world axes) and its translation
-    # parameters (block I). With u_i = x - p_i and sums over the markers below the deeper joint d of a
-    # related pair (W = sum w, s = sum w x, Q = sum w x x^T):
-    #   rot-rot  sum [u1]_x^T [u2]_x = (sum u1.u2) I - sum u2 u1^T,   rot-trans [s - W p1]_x,
-    #   trans-rot -[s - W p2]_x,   trans-trans W I;   g: rot sum w u x r, trans sum w r;
-    # then each block is projected on its parameters' world axes (T_b, 3 x 3).
-    # O(J M) for the moments plus O(B^2) small blocks instead of O(M D^2) for J^T W J.
-    blk_key = {}
-    dof_block = np.zeros(D, np.int64)
-    dof_col = np.zeros(D, np.int64)
-    for d in range(D):
-        kk = (int(model.dof_joint[d]), bool(kind[d] == KIND_TRANS))
-        if kk not in blk_key:
-            blk_key[kk] = [len(blk_key), 0]
-        dof_block[d] = blk_key[kk][0]
-        dof_col[d] = blk_key[kk][1]
-        blk_key[kk][1] += 1
-    NB = len(blk_key)
-    blk_joint = np.zeros(NB, np.int64)
-    blk_trans = np.zeros(NB, bool)
-    for (jj, tr), (b, _) in blk_key.items():
-        blk_joint[b], blk_trans[b] = jj, tr
-    anc = _ancestors(sk.parents)  # anc[i, j]: j is i or above i
-    below = anc[model.marker_joints].T.astype(np.float64)  # (J, M): marker below joint
-    below = jnp.asarray(np.concatenate([below, np.zeros((1, below.shape[1]))]))  # row J: nothing
-    b1, b2 = np.meshgrid(np.arange(NB), np.arange(NB), indexing="ij")
-    j1, j2 = blk_joint[b1], blk_joint[b2]
-    deeper = np.where(anc[j2, j1], j2, np.where(anc[j1, j2], j1, J))
-    deeper = jnp.asarray(deeper.reshape(-1))
-    pb1, pb2 = jnp.asarray(b1.reshape(-1)), jnp.asarray(b2.reshape(-1))
-    t1 = jnp.asarray(blk_trans[b1].reshape(-1))[:, None, None]
-    t2 = jnp.asarray(blk_trans[b2].reshape(-1))[:, None, None]
-    blk_joint_j = jnp.asarray(blk_joint)
-    blk_trans_j = jnp.asarray(blk_trans)[:, None]
-    h_index = jnp.asarray(((dof_block[:, None] * 3 + dof_col[:, None]) * (NB * 3)
-                           + dof_block[None, :] * 3 + dof_col[None, :]).reshape(-1))
-    g_index = jnp.asarray(dof_block * 3 + dof_col)
-    dof_block_j, dof_col_j = jnp.asarray(dof_block), jnp.asarray(dof_col)
-    eye3 = jnp.eye(3)
-
-    def skew(v):
-        z = jnp.zeros_like(v[..., 0])
-        return jnp.stack([jnp.stack([z, -v[..., 2], v[..., 1]], -1),
-                          jnp.stack([v[..., 2], z, -v[..., 0]], -1),
-                          jnp.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-    def moment_normal_equations(x, r, wi, wp, a):
-        feats = jnp.concatenate([wi[:, None], wi[:, None] * x,
-                                 (wi[:, None, None] * x[:, :, None] * x[:, None, :]).reshape(-1, 9),
-                                 wi[:, None] * r, wi[:, None] * jnp.cross(x, r)], axis=1)  # (M, 19)
-        mom = below @ feats  # (J + 1, 19)
-        m = mom[deeper]
-        W = m[:, 0][:, None, None]
-        s_ = m[:, 1:4]
-        Q = m[:, 4:13].reshape(-1, 3, 3)
-        p_blk = wp[blk_joint_j]
-        p1, p2 = p_blk[pb1], p_blk[pb2]
-        uu = (Q[:, 0, 0] + Q[:, 1, 1] + Q[:, 2, 2] - jnp.sum(s_ * (p1 + p2), -1)
-              + m[:, 0] * jnp.sum(p1 * p2, -1))
-        M21 = (Q - p2[:, :, None] * s_[:, None, :] - s_[:, :, None] * p1[:, None, :]
-               + W * p2[:, :, None] * p1[:, None, :])
-        rr_ = uu[:, None, None] * eye3 - M21
-        rt = skew(s_ - W[:, :, 0] * p1)
-        tr_ = -skew(s_ - W[:, :, 0] * p2)
-        tt = W * eye3
-        blk = jnp.where(t1, jnp.where(t2, tt, tr_), jnp.where(t2, rt, rr_))  # (NB*NB, 3, 3)
-        # Projection on the parameters' world axes: T_b (3, 3) columns = axes (zero where unused).
-        T = jnp.zeros((NB, 3, 3)).at[dof_block_j, :, dof_col_j].set(a)
-        hp = jnp.einsum("pik,pij,pjl->pkl", T[pb1], blk, T[pb2])  # (NB*NB, 3, 3)
-        hp = hp.reshape(NB, NB, 3, 3).transpose(0, 2, 1, 3).reshape(-1)
-        mj_ = mom[blk_joint_j]
-        gw = jnp.where(blk_trans_j, mj_[:, 13:16], mj_[:, 16:19] - jnp.cross(p_blk, mj_[:, 13:16]))
-        gp = jnp.einsum("bik,bi->bk", T, gw).reshape(-1)
-        return hp[h_index].reshape(D, D), gp[g_index]
+    def dense_normal_equations(x, r, wi, wp, a):
+        """J^T W J and J^T W r from the (3M, D) Jacobian: axis x lever for rotations, the axis for
+        translations, built component by component so that H is one matrix product."""
+        pivot = wp[dof_joint]
+        lx = x[:, 0:1] - pivot[None, :, 0]
+        ly = x[:, 1:2] - pivot[None, :, 1]
+        lz = x[:, 2:3] - pivot[None, :, 2]
+        ax, ay, az = a[None, :, 0], a[None, :, 1], a[None, :, 2]
+        rr = is_rot[None, :]
+        jx = jnp.where(rr, ay * lz - az * ly, ax)
+        jy = jnp.where(rr, az * lx - ax * lz, ay)
+        jz = jnp.where(rr, ax * ly - ay * lx, az)
+        jm = (jnp.stack([jx, jy, jz], axis=1) * subtree[:, None, :]).reshape(-1, D)  # (3M, D)
+        jw = jm * jnp.repeat(wi, 3)[:, None]
+        return jw.T @ jm, jw.T @ r.reshape(-1)
 
     def fk(q, t):
         return forward_kinematics(sk, q, t)
@@ -381,7 +330,8 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     def update(q, t, wq, delta):
         """New local rotations (J,4) and positions (P,3) after the step ``delta`` (D,)."""
         d3 = jnp.concatenate([delta, jnp.zeros(1)])[jnp.asarray(slot_dof)]  # (J, 3)
-        return _apply_slots(q, wq, d3), t + jnp.zeros(P * 3).at[trans_slot].add(delta[trans_dof]).reshape(P, 3)
+        dt = jnp.zeros(P * 3).at[trans_slot].add(delta[trans_dof]).reshape(P, 3)
+        return _apply_slots(q, wq, d3), t + dt
 
     def _apply_slots(q, wq, d3):
         parent_q = jnp.concatenate([wq, jnp.array([[1.0, 0.0, 0.0, 0.0]])])[jnp.asarray(parent_or_self)]
@@ -394,15 +344,58 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
 
     def prior_values(q, wq, d3, qref):
         """(J, K) per-joint prior and limit residuals of the rotations after the slot step d3."""
-        qn = _apply_slots(q, wq, d3)
-        parts = [prior_w * quat_to_rotvec(qn)]
+        return prior_terms(_apply_slots(q, wq, d3), qref)[0]
+
+    def jl_inv(theta, v):
+        """The inverse left Jacobian of SO(3) at rotation vectors theta (J, 3) applied to v (J, S, 3):
+        log(exp(d) R) = theta + J_l^-1(theta) d + O(d^2)."""
+        t2 = jnp.sum(theta * theta, axis=-1)[:, None, None]
+        small = t2 < 1e-6
+        t2s = jnp.where(small, 1.0, t2)
+        tn = jnp.sqrt(t2s)
+        c = jnp.where(small, 1.0 / 12.0 + t2 / 720.0,
+                      1.0 / t2s - (1.0 + jnp.cos(tn)) / (2.0 * tn * jnp.sin(jnp.where(small, 1.0, tn))))
+        th = jnp.broadcast_to(theta[:, None, :], v.shape)
+        tv = jnp.cross(th, v)
+        return v - 0.5 * tv + c * jnp.cross(th, tv)
+
+    def prior_terms(qn, qref, left=None):
+        """Per-joint residuals (J, K) and, given each slot's rotation axis as a left increment in the
+        parent frame (J, 3, 3), their Jacobian (J, K, 3): analytic (inverse left Jacobian of the
+        logarithm; the Euler-rate matrix for the limits)."""
+        theta = quat_to_rotvec(qn)
+        vals = [prior_w * theta]
+        jacs = [] if left is None else [prior_w[:, :, None] * jnp.swapaxes(jl_inv(theta, left), 1, 2)]
         if use_smooth:
-            parts.append(smooth_w * quat_to_rotvec(quat_mul(quat_conj(qref), qn)))
+            rel = quat_mul(quat_conj(qref), qn)
+            phi = quat_to_rotvec(rel)
+            vals.append(smooth_w * phi)
+            if left is not None:
+                lref = quat_apply(quat_conj(qref)[:, None, :], left)
+                jacs.append(smooth_w[:, :, None] * jnp.swapaxes(jl_inv(phi, lref), 1, 2))
         if use_limits:
-            ang = jnp.concatenate([quat_to_euler(qn[js], o) for o, js in group_list], axis=0)[gather_back]
-            ang = ang * signs
-            parts.append(lim_w * (jax.nn.relu(ang - hi_j) - jax.nn.relu(lo_j - ang)))
-        return jnp.concatenate(parts, axis=-1)
+            raw = jnp.concatenate([quat_to_euler(qn[js], o) for o, js in group_list], axis=0)[gather_back]
+            ang = raw * signs
+            vals.append(lim_w * (jax.nn.relu(ang - hi_j) - jax.nn.relu(lo_j - ang)))
+            if left is not None:
+                # Intrinsic Euler angles: a left increment d = E(a) da, E's columns the rotated axes.
+                q0 = quat_from_rotvec(raw[:, :1] * lim_e[:, 0])
+                q01 = quat_mul(q0, quat_from_rotvec(raw[:, 1:2] * lim_e[:, 1]))
+                E = jnp.stack([lim_e[:, 0], quat_apply(q0, lim_e[:, 1]), quat_apply(q01, lim_e[:, 2])], -1)
+                da = jnp.linalg.solve(E, jnp.swapaxes(left, 1, 2))  # (J, 3 angles, 3 slots)
+                active = ((ang > hi_j) | (ang < lo_j))[:, :, None]
+                jacs.append(jnp.where(active, lim_w * signs[:, :, None] * da, 0.0))
+        v = jnp.concatenate(vals, axis=-1)
+        return v, (None if left is None else jnp.concatenate(jacs, axis=1))
+
+    def slot_left_axes(q, wq):
+        """(J, 3 slots, 3) each slot's rotation axis as a left increment of the local rotation in the
+        parent's frame: world axes brought into the parent frame, parent-frame axes as they are, own-frame
+        axes rotated by the local rotation (q exp(r) = exp(R r) q)."""
+        parent_q = jnp.concatenate([wq, jnp.array([[1.0, 0.0, 0.0, 0.0]])])[jnp.asarray(parent_or_self)]
+        world = quat_apply(quat_conj(parent_q)[:, None, :], s_axis)
+        own = quat_apply(q[:, None, :], s_axis)
+        return s_world * world + s_parent * s_axis + s_own * own
 
     def evaluate(q, t, obs, w, qref, tref):
         """Total cost, and what the linearisation needs."""
@@ -432,14 +425,9 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         own_q = wq[dof_joint]
         a = jnp.where(k_world[:, None], axis,
                       jnp.where(k_own[:, None], quat_apply(own_q, axis), quat_apply(parent_q, axis)))
-        h, g = moment_normal_equations(x, r, wi, wp, a)
-        # Per-joint priors: Jacobian of the (J, K) values with respect to each joint's 3 slots.
-        def f(d3):
-            return prior_values(q, wq, d3, qref)
-
-        tang = jnp.eye(3)
-        jp = jax.vmap(lambda e: jax.jvp(f, (jnp.zeros((J, 3)),), (jnp.broadcast_to(e, (J, 3)),))[1])(tang)
-        jp = jnp.moveaxis(jp, 0, -1)  # (J, K, 3)
+        h, g = dense_normal_equations(x, r, wi, wp, a)
+        # Per-joint priors and limits: their Jacobian with respect to each joint's 3 slots.
+        _, jp = prior_terms(q, qref, slot_left_axes(q, wq))  # (J, K, 3)
         hb = jnp.einsum("jks,jkt->jst", jp, jp).reshape(-1)
         gb = jnp.einsum("jks,jk->js", jp, pv).reshape(-1)
         h = h.at[pi, pj].add(hb[ps])
@@ -484,7 +472,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     batched = jax.vmap(one_frame, in_axes=(0, 0, 0, 0, 0, 0, None, 0))
     return {"jit": jax.jit(batched), "normal_equations": normal_equations, "update": update,
             "cost": cost_only, "fk": fk, "markers": markers, "one_frame": one_frame,
-            "moments": moment_normal_equations, "prior_values": prior_values}
+            "prior_values": prior_values}
 
 
 @lru_cache(maxsize=32)

@@ -180,6 +180,11 @@ def _fill_vectors(v: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(f, f[ok], v[ok, k]) for k in range(3)], axis=-1)
 
 
+def _mv(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Component-major (3, 3, F) matrices times a constant vector (3,) -> (3, F)."""
+    return r[:, 0] * v[0] + r[:, 1] * v[1] + r[:, 2] * v[2]
+
+
 def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Component-major matrix product: (3, 3, F) x (3, 3, F) -> (3, 3, F)."""
     return a[:, 0, None] * b[0][None] + a[:, 1, None] * b[1][None] + a[:, 2, None] * b[2][None]
@@ -201,8 +206,9 @@ def _fit_restricted_cm(S: np.ndarray, axes: np.ndarray, r_parent: np.ndarray, r_
             # d/d theta_k acts about R_parent R_1 .. R_{k-1} e_k: R_parent e_1 for the first channel and
             # R_cur e_K for the last one (R_K leaves e_K fixed).
             base = r_parent if k == 0 else r
-            u = np.einsum("ijf,j->if", base, axes[k])
-            a = S[0, 0] + S[1, 1] + S[2, 2] - np.einsum("if,ijf,jf->f", u, S, u)
+            u = _mv(base, axes[k])
+            su = S[:, 0] * u[0] + S[:, 1] * u[1] + S[:, 2] * u[2]
+            a = S[0, 0] + S[1, 1] + S[2, 2] - (u[0] * su[0] + u[1] * su[1] + u[2] * su[2])
             b = u[0] * (S[1, 2] - S[2, 1]) + u[1] * (S[2, 0] - S[0, 2]) + u[2] * (S[0, 1] - S[1, 0])
             d = _rodrigues(u * np.arctan2(b, a))
             if axes.shape[0] > 1:
@@ -258,6 +264,15 @@ def _top_down(plan: _Plan, y: np.ndarray, w: np.ndarray):
         m = plan.own[j]
         a_list = [np.broadcast_to(np.einsum("fij,kj->fki", r_par, plan.moff[m]), (F, m.size, 3))]
         y_list, w_list = [y[:, m]], [w[:, m]]
+        if m.size == 2 and par >= 0 and not plan.direct[par]:
+            # The joint centre comes down a chain of estimates (an ankle below a thigh and a shank): where
+            # both markers are seen, use the vector between them, which does not depend on it (with the
+            # prior, the minimal rotation from the parent's orientation that points it right).
+            both = (w[:, m] > 0).all(axis=1)
+            a_list.append(np.einsum("fij,j->fi", r_par, plan.moff[m[1]] - plan.moff[m[0]])[:, None])
+            y_list.append((y[:, m[1]] - y[:, m[0]] + pivot)[:, None])
+            w_list.append(np.where(both, w[:, m].sum(axis=1), 0.0)[:, None])
+            w_list[0] = np.where(both[:, None], 0.0, w[:, m])
         for c in plan.children[j]:
             if c in direct_ok:
                 a_list.append(np.einsum("fij,j->fi", r_par, plan.offsets[c])[:, None])
@@ -362,6 +377,8 @@ def _sweeps(plan: _Plan, y: np.ndarray, w: np.ndarray, local: list, root_pos: di
     n = plan.parents.size
     F = y.shape[1]
     eye = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, F))
+    y_sub = [y[:, :, plan.sub_order[j]] for j in range(n)]
+    w_sub = [w[:, plan.sub_order[j]] for j in range(n)]
     for _ in range(n_sweeps):
         sub = [None] * n  # per joint: (3, F, K) subtree markers in the joint's frame, order plan.sub_order
         for j in range(n - 1, -1, -1):
@@ -381,14 +398,14 @@ def _sweeps(plan: _Plan, y: np.ndarray, w: np.ndarray, local: list, root_pos: di
             if par < 0:
                 pivot = root_pos[j] if j in root_pos else np.broadcast_to(plan.offsets[j][:, None], (3, F))
             else:
-                pivot = wpos[par] + np.einsum("ijf,j->if", r_par, plan.offsets[j])
-            rj = np.einsum("ikf,kjf->ijf", r_par, local[j])
+                pivot = wpos[par] + _mv(r_par, plan.offsets[j])
+            rj = _mm(r_par, local[j])
             order = plan.sub_order[j]
             fixed = plan.axes[j] is not None and plan.axes[j].shape[0] == 0
             if order.size and not (fixed and not plan.translates[j]):
                 a = _rot_vecs(rj, sub[j])
-                yv = y[:, :, order] - pivot[:, :, None]
-                ws = w[:, order]
+                yv = y_sub[j] - pivot[:, :, None]
+                ws = w_sub[j]
                 if par < 0 and plan.translates[j]:
                     wsum = ws.sum(axis=1)
                     wn = np.where(wsum > 0, wsum, 1.0)
@@ -412,8 +429,8 @@ def _sweeps(plan: _Plan, y: np.ndarray, w: np.ndarray, local: list, root_pos: di
                 else:
                     S = np.einsum("ifk,jfk->ijf", a * ws, yv) + PRIOR_WEIGHT * np.eye(3)[:, :, None]
                     d = _fit_restricted_cm(S, plan.axes[j], r_par, rj)
-                rj = np.einsum("ikf,kjf->ijf", d, rj)
-                local[j] = np.ascontiguousarray(np.einsum("kif,kjf->ijf", r_par, rj))
+                rj = _mm(d, rj)
+                local[j] = _mm(r_par.transpose(1, 0, 2), rj)
             world[j] = rj
             wpos[j] = pivot
 

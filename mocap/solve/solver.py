@@ -188,7 +188,7 @@ def _fill_in_time(values: np.ndarray, bad: np.ndarray, quaternion: bool) -> np.n
     if quaternion:
         from mocap.rotations import quat_slerp
 
-        out[bad] = quat_slerp(a, b, u[bad][..., None] if a.ndim > 1 else u[bad])
+        out[bad] = quat_slerp(a, b, u[bad])
     else:
         out[bad] = a + (b - a) * u[bad].reshape((-1,) + (1,) * (a.ndim - 1))
     return out
@@ -263,8 +263,9 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
     if absent:
         warn.append(f"{len(absent)} marker(s) of the marker set are not in the take: " + ", ".join(absent))
     if len(absent) == len(markerset):
+        shown = ", ".join(markers.names[:6]) + (", ..." if markers.n_markers > 6 else "")
         raise MocapError(f"none of the marker set's {len(markerset)} markers is in the take "
-                         f"(the take has {', '.join(markers.names[:6])}{', ...' if markers.n_markers > 6 else ''})")
+                         f"(the take has {shown or 'no markers'})")
     ratio = _scale_ratio(obs, markerset)
     if opts.unit_check and ratio is not None and not (1 / opts.unit_check < ratio < opts.unit_check):
         raise MocapError(f"the take's marker distances are {ratio:.3g} times the marker set's: the markers "
@@ -425,7 +426,8 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
         "frames_without_markers": [int(fnum[f]) for f in np.flatnonzero(no_markers)],
         "segments_filled": segs,
         "iterations": {"mean": float(iters.mean()) if F else 0.0, "max": int(iters.max()) if F else 0,
-                       "histogram": {str(k): int(v) for k, v in zip(*np.unique(iters, return_counts=True))}},
+                       "histogram": {str(int(k)): int(v) for k, v in
+                                     zip(*np.unique(iters, return_counts=True), strict=True)}},
         "compile_s": compile_s,
         "solve_s": solve_s,
         "frames_per_s": float(F / solve_s) if solve_s > 0 else None,

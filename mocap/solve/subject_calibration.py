@@ -45,17 +45,46 @@ from mocap.solve._calib_functional import sara_axis, score_centre
 from mocap.solve._segment_math import kabsch
 from mocap.solve.segment_frames import _make_plan, observed_markers, segment_poses
 
-__all__ = ["fit_subject", "select_frames"]
+__all__ = ["fit_subject", "select_frames", "sphere_centre"]
 
 
-def select_frames(markers: Markers, max_frames: int, min_visible: float = 0.5) -> np.ndarray:
-    """Indices of up to ``max_frames`` frames evenly spread over the take, among those where at least
-    ``min_visible`` of the markers are visible."""
+def select_frames(markers: Markers, max_frames: int, min_visible: float = 0.5,
+                  features: np.ndarray | None = None) -> np.ndarray:
+    """Indices (sorted) of up to ``max_frames`` frames among those where at least ``min_visible`` of the
+    markers are visible. Without ``features``: evenly spread over the take. With ``features`` (F, K) (a pose
+    description per frame, e.g. the markers in the pelvis frame): farthest-point sampling, so that every
+    pose the take visits is represented and long still stretches do not crowd out short exercises (an
+    ankle's range of motion)."""
     vis = markers.visible().mean(axis=1) >= min_visible
     good = np.flatnonzero(vis)
     if good.size <= max_frames:
         return good
-    return good[np.round(np.linspace(0, good.size - 1, max_frames)).astype(np.int64)]
+    if features is None:
+        return good[np.round(np.linspace(0, good.size - 1, max_frames)).astype(np.int64)]
+    x = np.asarray(features, dtype=np.float64)[good]
+    chosen = [0]
+    dist = np.sum((x - x[0]) ** 2, axis=1)
+    for _ in range(max_frames - 1):
+        i = int(np.argmax(dist))
+        chosen.append(i)
+        dist = np.minimum(dist, np.sum((x - x[i]) ** 2, axis=1))
+    return np.sort(good[np.array(chosen)])
+
+
+def _pose_features(markers: Markers, markerset: MarkerSet, plan) -> np.ndarray:
+    """(F, 3M) the markers in the frame of the root segment's markers (Kabsch), or centred per frame when
+    the root has fewer than three; missing markers 0."""
+    y, vis = observed_markers(markers, markerset)
+    roots = [j for j in range(plan.parents.size) if plan.parents[j] < 0 and plan.direct[j]]
+    w = vis.astype(float)
+    if roots:
+        m = plan.own[roots[0]]
+        r, t, _ = kabsch(markerset.offsets[m], y[:, m], w[:, m])
+    else:
+        r = np.broadcast_to(np.eye(3), (y.shape[0], 3, 3))
+        t = np.einsum("fm,fmi->fi", w, y) / np.maximum(w.sum(axis=1), 1)[:, None]
+    rel = np.einsum("fji,fmj->fmi", r, y - t[:, None])
+    return np.where(vis[..., None], rel, 0.0).reshape(y.shape[0], -1)
 
 
 def _subset(markers: Markers, idx: np.ndarray, names) -> Markers:
@@ -101,6 +130,60 @@ def _marker_residuals(plan, parents, local, root_pos, offsets, moff, y, vis):
     return np.where(vis, d, np.nan)
 
 
+def sphere_centre(points: np.ndarray, weights: np.ndarray):
+    """Common centre of K spheres, each point track on its own sphere: points (F, K, 3), weights (F, K).
+    Algebraic least squares, closed form: 2 x.c + s_k = |x|^2 with s_k = r_k^2 - |c|^2. Returns (c (3,),
+    radii (K,), conditioning: smallest over largest singular value of the column-scaled system)."""
+    F, K = weights.shape
+    keep = weights > 0
+    rows = []
+    rhs = []
+    for k in range(K):
+        x = points[keep[:, k], k]
+        sw = np.sqrt(weights[keep[:, k], k])[:, None]
+        a = np.zeros((x.shape[0], 3 + K))
+        a[:, :3] = 2 * x
+        a[:, 3 + k] = 1.0
+        rows.append(a * sw)
+        rhs.append(np.sum(x * x, axis=1) * sw[:, 0])
+    a = np.concatenate(rows)
+    b = np.concatenate(rhs)
+    if a.shape[0] < 3 + K:
+        return None, None, 0.0
+    scale = np.maximum(np.linalg.norm(a, axis=0), 1e-300)
+    sol, *_ = np.linalg.lstsq(a / scale, b, rcond=None)
+    sol = sol / scale
+    s = np.linalg.svd(a / scale, compute_uv=False)
+    c = sol[:3]
+    radii = np.sqrt(np.maximum(sol[3:] + c @ c, 0.0))
+    return c, radii, float(s[-1] / s[0])
+
+
+def _sphere_restart(plan, parents, local, root_pos, offsets, y, w, bones, joints_report, names,
+                    min_move=0.003, min_cond=0.02) -> bool:
+    """Replace the offsets of ball joints with two or more markers on their segment by the sphere-fit
+    centre in the parent's frame where it moves them by more than ``min_move`` m (in place). The parent
+    frames come from the top-down pass alone (``local``, ``root_pos``): segment by segment from their own
+    markers, so a parent's frame does not bend to make up for its child's wrong centre."""
+    rw, pw = _fk(parents, local, root_pos, offsets)
+    moved = False
+    for k in bones:
+        m = plan.own[k]
+        p = int(parents[k])
+        if m.size < 2 or plan.axes[k] is not None or p < 0:
+            continue
+        rel = np.einsum("fji,fmj->fmi", rw[:, p], y[:, m] - pw[:, p, None])
+        c, _, cond = sphere_centre(rel, w[:, m])
+        if c is None or cond < min_cond:
+            continue
+        step = float(np.linalg.norm(c - offsets[k]))
+        if step > min_move:
+            offsets[k] = c
+            moved = True
+            joints_report.setdefault(names[k], {})["sphere_restart_mm"] = round(1e3 * step, 3)
+    return moved
+
+
 def _rms(res: np.ndarray) -> float:
     return float(np.sqrt(np.nanmean(res ** 2))) if np.isfinite(res).any() else float("nan")
 
@@ -119,7 +202,7 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
     plan = _make_plan(sk_m, markerset)
     parents = sk_m.parents
     n = sk_m.n_joints
-    idx = select_frames(markers, max_frames)
+    idx = select_frames(markers, max_frames, features=_pose_features(markers, markerset, plan))
     if idx.size < 2:
         raise ValueError("subject calibration needs at least two frames with half of the markers visible")
     data = _subset(markers, idx, markerset.names)
@@ -168,9 +251,27 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
     ms_cur = MarkerSet(markerset.names, markerset.joints, moff, markerset.weights, markerset.name)
     local, root_pos, _ = segment_poses(data, sk_cur, ms_cur, sweeps=sweeps, extra_sweeps=0)
     rms_before = _rms(_marker_residuals(plan, parents, local, root_pos, offsets, moff, y, vis))
+    first = max(1, min(iterations // 3, 6))
     local, root_pos, offsets, moff, costs = bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w,
-                                                          bones, False, mu, prior_o, prior_d,
-                                                          iterations=iterations)
+                                                          bones, False, mu, prior_o, prior_d, iterations=first)
+    # Once the long bones are right, the centre of a ball joint under a segment with two or more markers
+    # (an ankle under the heel and toe markers) by a sphere fit in the parent's frame: a global estimate,
+    # where the Gauss-Newton path from a far start (the foot rolled to make up for a wrong shank) is slow.
+    sk_cur = Skeleton(sk_m.names, parents, offsets, sk_m.channels, sk_m.end_parents, sk_m.end_offsets, "m",
+                      sk_m.up)
+    top_local, top_root, _ = segment_poses(data, sk_cur, ms_cur, sweeps=0, extra_sweeps=0)
+    moved = _sphere_restart(plan, parents, top_local, top_root, offsets, y, w, bones, joints_report,
+                            sk_m.names)
+    if moved:
+        sk_cur = Skeleton(sk_m.names, parents, offsets, sk_m.channels, sk_m.end_parents, sk_m.end_offsets,
+                          "m", sk_m.up)
+        ms_cur = MarkerSet(markerset.names, markerset.joints, moff, markerset.weights, markerset.name)
+        local, root_pos, _ = segment_poses(data, sk_cur, ms_cur, sweeps=sweeps, extra_sweeps=0)
+    if iterations > first:
+        local, root_pos, offsets, moff, more = bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w,
+                                                             bones, False, mu, prior_o, prior_d,
+                                                             iterations=iterations - first)
+        costs = costs + more[1:]
     if fit_markers:
         # Each marker's offset: its mean position in its segment's frame over the frames (poses fixed).
         rw, pw = _fk(parents, local, root_pos, offsets)
@@ -182,19 +283,21 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
     res = _marker_residuals(plan, parents, local, root_pos, offsets, moff, y, vis)
     rms_history = [rms_before, _rms(res)]
 
-    # Bones nothing observes: scaled with their parent's bone; end sites with their joint's own bone.
+    # Bones nothing observes: scaled by the median length ratio of the observed bones (the subject's
+    # size against the given skeleton's); end sites by their joint's own bone ratio where it was observed.
     old_len = np.linalg.norm(sk_m.offsets, axis=1)
     new_len = np.linalg.norm(offsets, axis=1)
     ratio = np.where(old_len > 1e-9, new_len / np.maximum(old_len, 1e-12), 1.0)
     observed = set(bones)
+    size = float(np.median(ratio[bones])) if bones else 1.0
     for k in range(n):
         p = int(parents[k])
         if p >= 0 and k not in observed and k not in pos_joints:
-            r = ratio[p] if parents[p] >= 0 else 1.0
-            offsets[k] = sk_m.offsets[k] * r
-            ratio[k] = r
-            joints_report[sk_m.names[k]] = {"method": "not observed (no markers below it): scaled with the "
-                                                      "parent bone", "scale": round(float(r), 6)}
+            offsets[k] = sk_m.offsets[k] * size
+            ratio[k] = size
+            joints_report[sk_m.names[k]] = {"method": "not observed (no markers below it): scaled by the "
+                                                      "median ratio of the observed bones", "scale": round(size, 6)}
+    ratio[[j for j in range(n) if parents[j] < 0]] = size
     end_offsets = sk_m.end_offsets * ratio[sk_m.end_parents][:, None]
 
     for k in bones:

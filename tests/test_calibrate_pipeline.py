@@ -1,0 +1,170 @@
+"""The calibration stage on synthetic detections (no images): exact recovery without noise, the noise
+floor with it, the world frame, checkerboard symmetry, the wand alone, and the bad-input errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap.calibrate.boards import parse_board
+from mocap.calibrate.detect import CameraViews, View
+from mocap.calibrate.extrinsics import rotation_angle
+from mocap.calibrate.pipeline import CalibrateOptions, calibrate, calibrate_views
+from mocap.calibrate.synthetic import synthetic_views
+from mocap.errors import MocapError
+from mocap.synth.calibration_data import board_wave_poses, floor_pose
+from mocap.synth.rig import make_rig
+
+CHARUCO = parse_board("charuco:7x5:0.16:0.12:DICT_4X4_50")
+VMIN, VMAX = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 1.8])
+
+
+def _errors(rig, truth):
+    return {"fx": float(np.abs(rig.K[:, 0, 0] / truth.K[:, 0, 0] - 1).max()),
+            "pp": float(np.linalg.norm(rig.K[:, :2, 2] - truth.K[:, :2, 2], axis=1).max()),
+            "centre": float(np.linalg.norm(rig.centers - truth.centers, axis=1).max()),
+            "angle": float(np.degrees(rotation_angle(rig.R, truth.R)).max())}
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rig = make_rig(VMIN, VMAX, n_cameras=4, resolution=(1280, 720), seed=3)
+    poses = board_wave_poses(VMIN, VMAX, n_poses=40, seed=3, spec=CHARUCO)
+    return rig, poses
+
+
+def test_exact_recovery_without_noise(scene):
+    rig, poses = scene
+    det = synthetic_views(CHARUCO, rig, poses, noise_px=0.0)
+    floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=0.0, names=["floor"], min_visible=0.1)
+    r = calibrate_views(det, CHARUCO, floor=floor)
+    e = _errors(r.rig, rig)
+    assert e["fx"] < 1e-6 and e["pp"] < 1e-3 and e["centre"] < 1e-5 and e["angle"] < 1e-5, e
+    np.testing.assert_allclose(r.rig.dist, rig.dist, atol=1e-5)
+    assert r.report["error_px"] < 1e-5
+    assert r.report["floor"] and "floor board" in r.metadata["world"]
+    # the report is JSON-serialisable and complete per camera
+    import json
+
+    json.dumps(r.report)
+    assert [c["name"] for c in r.report["cameras"]] == list(rig.names)
+    for c in r.report["cameras"]:
+        assert c["views_detected"] >= c["views_used"] >= 4 and c["rms_px"] < 1e-5
+
+
+def test_noise_floor_and_accuracy(scene):
+    rig, poses = scene
+    noise = 0.1
+    det = synthetic_views(CHARUCO, rig, poses, noise_px=noise, seed=1)
+    floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=noise, seed=2, names=["floor"],
+                            min_visible=0.1)
+    r = calibrate_views(det, CHARUCO, floor=floor)
+    # 2D RMS of N(0, noise) per axis is sqrt(2) noise, less the parameters' share of the degrees of freedom
+    assert r.report["error_px"] < 1.2 * np.sqrt(2) * noise
+    assert r.report["error_px"] > 0.8 * np.sqrt(2) * noise
+    e = _errors(r.rig, rig)
+    # a board-only wave of 40 poses leaves the principal point and tangential distortion correlated (see
+    # docs/calibration.md): these bounds are loose; exactness is tested without noise above
+    assert e["fx"] < 5e-3 and e["centre"] < 0.03 and e["angle"] < 1.0, e
+
+
+def test_checkerboard_reversed_corner_order(scene):
+    rig, _ = scene
+    spec = parse_board("checkerboard:7x5:0.1")
+    poses = board_wave_poses(VMIN, VMAX, n_poses=40, seed=4, spec=spec)
+    det = synthetic_views(spec, rig, poses, noise_px=0.0, min_visible=1.0)  # checkerboards: all corners
+    # findChessboardCorners may start at either end: reverse the ids in every other view of every camera
+    n = spec.n_corners
+    flipped = {}
+    for cam, cv in det.items():
+        views = [View(v.name, np.arange(n), v.xy[::-1] if k % 2 else v.xy) for k, v in enumerate(cv.views)]
+        flipped[cam] = CameraViews(cam, cv.size, views, cv.images, cv.skipped)
+    r = calibrate_views(flipped, spec)
+    centred = [r.rig.centers - r.rig.centers.mean(0), rig.centers - rig.centers.mean(0)]
+    # no floor: compare the rig's shape (distances between camera centres)
+    d_est = np.linalg.norm(centred[0][:, None] - centred[0][None], axis=2)
+    d_true = np.linalg.norm(centred[1][:, None] - centred[1][None], axis=2)
+    np.testing.assert_allclose(d_est, d_true, atol=1e-5)
+    assert r.report["error_px"] < 1e-5
+    assert "no floor board" in r.report["world_frame"]
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.1])
+def test_wand_alone_with_nominal_intrinsics(tmp_path, noise):
+    from mocap.cameras import CameraRig
+    from mocap.io.calibration_toml import write_calibration
+    from mocap.synth.calibration_data import wand_detections, wand_wave, write_wand_csv
+
+    vmin, vmax = np.array([-1.5, -1.5, 0.0]), np.array([1.5, 1.5, 1.8])
+    rig = make_rig(vmin, vmax, n_cameras=4, resolution=(1280, 720), seed=5)
+    spacing = (0.0, 0.2, 0.5)
+    wand = wand_detections(rig, wand_wave(vmin, vmax, duration_s=6, fps=60, spacing=spacing, seed=5),
+                           noise_px=noise, seed=5)
+    write_wand_csv(tmp_path / "wand.csv", wand, rig.names, marker=False)  # real systems give no labels
+    K = rig.K.copy()
+    K[:, 0, 0] *= 1.03
+    K[:, 1, 1] *= 1.03
+    nominal = CameraRig(rig.names, rig.sizes, K, rig.dist, np.zeros((4, 3)), np.zeros((4, 3)))
+    write_calibration(tmp_path / "nominal.toml", nominal)
+    r = calibrate(None, None, wand=tmp_path / "wand.csv", wand_spacing=spacing, intrinsics=tmp_path / "nominal.toml")
+    assert r.report["initialised_from"] == "wand" and r.report["wand_frames"] > 200
+    assert r.report["wand_rms_px"] < 1.2 * np.sqrt(2) * noise + 1e-4  # the CSV has 4 decimals
+    # scale from the wand: the distances between camera centres (7-12 m here)
+    d_est = np.linalg.norm(r.rig.centers[:, None] - r.rig.centers[None], axis=2)
+    d_true = np.linalg.norm(rig.centers[:, None] - rig.centers[None], axis=2)
+    fx = np.abs(r.rig.K[:, 0, 0] / rig.K[:, 0, 0] - 1).max()  # from 3 % off
+    if noise == 0:
+        assert np.abs(d_est - d_true).max() < 2e-4 and fx < 2e-5
+    else:  # 360 frames, 0.1 px
+        assert np.abs(d_est - d_true).max() < 0.02 and fx < 3e-3
+
+
+def test_intrinsics_only_and_too_few_views(scene):
+    rig, poses = scene
+    det = synthetic_views(CHARUCO, rig, poses, noise_px=0.05)
+    r = calibrate_views(det, CHARUCO, intrinsics_only=True)
+    assert r.metadata["intrinsics_only"] is True and "identity" in r.metadata["note"]
+    np.testing.assert_array_equal(r.rig.rvec, 0.0)
+    assert np.abs(r.rig.K[:, 0, 0] / rig.K[:, 0, 0] - 1).max() < 0.02
+    cam = rig.names[1]
+    det[cam].views = det[cam].views[:2]
+    with pytest.raises(MocapError, match=rf"camera {cam}: only 2 usable board views"):
+        calibrate_views(det, CHARUCO)
+
+
+def test_disconnected_cameras_named(scene):
+    rig, poses = scene
+    det = synthetic_views(CHARUCO, rig, poses, noise_px=0.0)
+    # give the last two cameras their own view names: they then share no view with the first two
+    for cam in rig.names[2:]:
+        det[cam].views = [View("x" + v.name, v.ids, v.xy) for v in det[cam].views]
+    with pytest.raises(MocapError, match="share no board views") as e:
+        calibrate_views(det, CHARUCO)
+    msg = str(e.value)
+    assert f"{rig.names[0]}, {rig.names[1]}" in msg and f"{rig.names[2]}, {rig.names[3]}" in msg
+
+
+def test_no_board_anywhere_and_unreadable(tmp_path):
+    import cv2
+
+    for cam in ("camA", "camB"):
+        (tmp_path / cam).mkdir()
+        cv2.imwrite(str(tmp_path / cam / "0000.png"), np.full((120, 160), 128, np.uint8))
+    (tmp_path / "camA" / "0001.png").write_bytes(b"not a png")
+    with pytest.raises(MocapError, match=r"board charuco:7x5:0\.16:0\.12:DICT_4X4_50 not found in any of 3 "
+                                         r"images.*:legacy"):
+        calibrate(tmp_path, CHARUCO.spec, options=CalibrateOptions(workers=1))
+    from mocap.calibrate.detect import detect_all
+
+    det = detect_all(tmp_path, CHARUCO, workers=1)
+    assert det["camA"].skipped == {"no_board": ["0000"], "unreadable": ["0001"]}
+    assert det["camA"].images == 2
+
+
+def test_bad_spec_is_usage_error():
+    from mocap.errors import UsageError
+
+    with pytest.raises(UsageError, match="board spec"):
+        calibrate("/nonexistent", "charuco:7x5:0.16")
+    with pytest.raises(UsageError, match="distortion"):
+        calibrate("/nonexistent", CHARUCO.spec, options=CalibrateOptions(distortion="k9"))
