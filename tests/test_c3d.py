@@ -19,6 +19,7 @@ from mocap.markerset import Markers
 C3D_DIR = SHARED_DATA / "c3d"
 REAL = sorted(C3D_DIR.glob("*.c3d")) if C3D_DIR.is_dir() else []
 needs_data = pytest.mark.skipif(not REAL, reason=f"real C3D files not found in {C3D_DIR}")
+REAL_OR_ABSENT = REAL or [C3D_DIR / "absent.c3d"]  # parametrised tests then skip with the reason above
 PC_INT = C3D_DIR / "c3dorg_sample02_pc_int.c3d"
 PC_REAL = C3D_DIR / "c3dorg_sample02_pc_real.c3d"
 SAMPLE28 = C3D_DIR / "c3dorg_sample28_type1.c3d"
@@ -41,7 +42,7 @@ UP = {"c3dorg_sample02_pc_int.c3d": "z", "c3dorg_sample02_pc_real.c3d": "z", "c3
 
 
 @needs_data
-@pytest.mark.parametrize("path", REAL, ids=[p.name for p in REAL])
+@pytest.mark.parametrize("path", REAL_OR_ABSENT, ids=[p.name for p in REAL_OR_ABSENT])
 def test_every_shared_file_reads(path):
     m, info = read_c3d_info(path, up=UP.get(path.name, "z"))
     assert m.n_markers == info["points"] > 0 and m.n_frames == info["frames"] > 0
@@ -122,7 +123,7 @@ def test_sample28_frame_layout_from_the_header():
 
 @needs_data
 @pytest.mark.parametrize("processor", [85, 86], ids=["DEC", "MIPS"])
-@pytest.mark.parametrize("path", REAL, ids=[p.name for p in REAL])
+@pytest.mark.parametrize("path", REAL_OR_ABSENT, ids=[p.name for p in REAL_OR_ABSENT])
 def test_dec_and_mips_byte_orders(path, processor, tmp_path):
     data = path.read_bytes()
     other = tmp_path / f"{processor}.c3d"
@@ -396,3 +397,37 @@ def test_analog_count_from_the_parameters_when_the_header_is_wrong(tmp_path):
     m, info = read_c3d_info(tmp_path / "h.c3d")
     assert info["analog_per_frame"] == 64
     np.testing.assert_array_equal(m.positions, read_c3d(PC_INT).positions)
+
+
+def test_parameters_of_the_wrong_kind_are_format_errors(tmp_path):
+    """POINT:UNITS or POINT:LABELS stored as numbers (a changed type byte): one-line errors."""
+    from mocap.io.c3d import _walk_parameters
+
+    good = _good_bytes(tmp_path)
+    h = parse_header(good)
+    _, _, where = _walk_parameters(good, h, "good")
+    for key, needle in (("UNITS", "POINT:UNITS holds numbers"), ("LABELS", "POINT:LABELS holds numbers")):
+        typ, first, count = where[f"POINT:{key}"]
+        b = bytearray(good)
+        # The record is: type, ndim, ndim dimension bytes, data. Find ndim from the data's offset.
+        ndim = next(k for k in range(8) if b[first - 1 - k] == k and b[first - 2 - k] == 255)
+        p = first - 1 - ndim
+        b[p - 1] = 1  # bytes instead of characters: the same size
+        (tmp_path / f"{key}.c3d").write_bytes(bytes(b))
+        with pytest.raises(FormatError, match=needle):
+            read_c3d(tmp_path / f"{key}.c3d")
+
+
+def test_duplicate_and_empty_labels_become_unique_names(tmp_path):
+    """A file written by ezc3d with a label twice and an empty one (as some systems write them)."""
+    import ezc3d
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([100.0])
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["LASI", "LASI", "", "RASI"]
+    c["data"]["points"] = np.ones((4, 4, 3))
+    p = tmp_path / "dup.c3d"
+    c.write(str(p))
+    m = read_c3d(p)
+    assert m.names == ("LASI", "LASI_2", "M003", "RASI") and m.n_frames == 3
+    np.testing.assert_allclose(m.positions, 0.001)  # an empty POINT:UNITS: millimetres, as the standard says

@@ -84,6 +84,11 @@ def test_edit_and_export(session):
 
     m = read_markers(out / "markers.c3d")
     assert m.n_frames == 121 and m.n_markers == 39
+    # eval reads motion.bvh in the units export wrote (mm here): the cut and the 1 cm lift are all it sees
+    from mocap.pipeline.evaluate import evaluate
+
+    ev = evaluate(out, session)
+    assert ev["motion"]["frames"] == 60 and 10 < ev["motion"]["joint_position_mm"] < 200  # not 10x off
     # a changed export setting reruns export only
     text = (session / "session.toml").read_text().replace("precision = 4", "precision = 5")
     (session / "session.toml").write_text(text)

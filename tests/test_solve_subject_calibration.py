@@ -21,7 +21,8 @@ from mocap.synth.subject import subject_markerset, subject_skeleton
 SK = subject_skeleton()
 MS = subject_markerset()
 # Not observable with Plug-in Gait: no marker below the toe joints. The spine joints between the pelvis and
-# the chest always move together in the synthetic takes, so only the sum of Spine and Spine1 is determined.
+# the chest always move together in the synthetic takes, so the split between Spine and Spine1 is only weakly
+# determined (their sum is well determined).
 UNOBSERVED = ("LeftToeBase", "RightToeBase")
 SPLIT = ("Spine", "Spine1")
 
@@ -34,8 +35,8 @@ def _noisy(motion, sigma=0.001, seed=0):
 
 def _scaled(seed=7):
     f = np.random.default_rng(seed).uniform(0.9, 1.1, SK.n_joints)
-    return Skeleton(SK.names, SK.parents, SK.offsets * f[:, None], SK.channels, SK.end_parents, SK.end_offsets,
-                    SK.units, SK.up)
+    return Skeleton(SK.names, SK.parents, SK.offsets * f[:, None], SK.channels, SK.end_parents,
+                    SK.end_offsets, SK.units, SK.up)
 
 
 # ------------------------------------------------------------------------------------ SCoRE and SARA
@@ -109,14 +110,14 @@ def test_bone_lengths_after_calibration(rom_fit):
     check = [j for j, n in enumerate(SK.names) if SK.parents[j] >= 0 and n not in UNOBSERVED + SPLIT]
     assert np.abs(before - truth)[check].max() > 0.015  # the test starts far off
     err = np.abs(after - truth)
-    # Measured: at most 0.6 mm on these bones (seed 7), most under 0.3 mm.
+    # Measured: at most 1 mm on these bones (scale seeds 1-4 and 7, noise seeds 0-2), most under 0.3 mm.
     assert err[check].max() < 3e-3, {SK.names[j]: round(1e3 * err[j], 2) for j in check}
     # The centres themselves, not only the lengths.
     off_err = np.linalg.norm(sk.offsets - SK.offsets, axis=1)
     assert np.median(off_err[check]) < 1.5e-3
     split = [SK.index(n) for n in SPLIT]
     assert abs(after[split].sum() - truth[split].sum()) < 3e-3
-    assert err[split].max() < 0.012
+    assert err[split].max() < 6e-3  # measured 0.5-3.5 mm
     # Marker offsets (exact in this test) stay put; the report is JSON and complete.
     assert np.abs(ms.offsets - MS.offsets).max() < 5e-4
     json.dumps(report)
@@ -125,7 +126,8 @@ def test_bone_lengths_after_calibration(rom_fit):
     assert report["joints"]["LeftToeBase"]["method"].startswith("not observed")
     assert "least squares" in report["joints"]["LeftLeg"]["method"]
     b = report["bones"]["LeftLeg"]
-    assert abs(b["length_after_mm"] - 420.0) < 3 and abs(b["length_before_mm"] - 1e3 * before[SK.index("LeftLeg")]) < 1e-3
+    assert abs(b["length_after_mm"] - 420.0) < 3
+    assert abs(b["length_before_mm"] - 1e3 * before[SK.index("LeftLeg")]) < 1e-3
 
 
 def test_solving_with_the_calibrated_skeleton(rom_fit):
@@ -155,9 +157,12 @@ def test_units_static_and_errors():
     assert sk_cm.units == "cm" and rep_cm["static_frames"] > 0
     assert np.allclose(sk_cm.offsets, sk_m.offsets * 100, atol=1e-6)
     assert np.allclose(sk_cm.end_offsets, sk_m.end_offsets * 100, atol=1e-6)
-    # The arm and leg bones are calibrated even from a shorter take.
-    legs = [SK.index(n) for n in ("LeftLeg", "RightLeg", "LeftForeArm", "RightForeArm", "LeftHand")]
-    assert np.abs(np.linalg.norm(sk_m.offsets, axis=1) - np.linalg.norm(SK.offsets, axis=1))[legs].max() < 3e-3
+    # The first 12 s exercise the neck, the trunk and the clavicles: those bones are calibrated, and the
+    # rest do not drift away where the take says little (measured: all within 5 mm, toes apart).
+    some = [SK.index(n) for n in ("Spine2", "Neck", "Head", "LeftArm", "RightArm", "LeftLeg", "RightLeg")]
+    err = np.abs(np.linalg.norm(sk_m.offsets, axis=1) - np.linalg.norm(SK.offsets, axis=1))
+    assert err[some].max() < 3e-3
+    assert np.delete(err, [0, SK.index("LeftToeBase"), SK.index("RightToeBase")]).max() < 8e-3
     empty = Markers(markers.names, np.full((5, len(markers.names), 3), np.nan), markers.rate)
     with pytest.raises(ValueError, match="at least two frames"):
         fit_subject(empty, bad, MS)

@@ -443,10 +443,28 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         m_off = np.tile(sp, int(keep.sum()))
         wand_obs = WandObs(m_cam, m_fr, m_off, lxy[keep].reshape(-1, 2))
         wc0, wd0 = cen, d
-    prob = BAProblem(cams, free, poses, board_obs, wc0, wd0, wand_obs)
-    cams_f, poses_f, wc_f, wd_f, info = bundle_adjust(prob, loss=opt.robust_loss, f_scale=opt.robust_scale_px,
-                                                      max_nfev=opt.max_iterations)
-    timings["bundle adjustment"] = info["seconds"]
+    # the same adjustment twice: the extrinsics alone first (from a rough start, free intrinsics can run
+    # off along their near-degeneracies), then everything from there; the second is kept only if it does
+    # not turn observations into outliers
+    ext = free.copy()
+    ext[:, 6:] = False
+    kw = {"loss": opt.robust_loss, "f_scale": opt.robust_scale_px, "max_nfev": opt.max_iterations}
+    sol = bundle_adjust(BAProblem(cams, ext, poses, board_obs, wc0, wd0, wand_obs), **kw)
+    seconds = sol[4]["seconds"]
+    refined = False
+    if refine and free[:, 6:].any():
+        sol2 = bundle_adjust(BAProblem(sol[0], free, sol[1], board_obs, sol[2], sol[3], wand_obs), **kw)
+        seconds += sol2[4]["seconds"]
+
+        def inliers(info):
+            e = np.linalg.norm(np.concatenate([info["board_residuals"], info["wand_residuals"]]), axis=1)
+            return int(np.sum(e < 3.0 * opt.robust_scale_px))
+
+        if inliers(sol2[4]) >= inliers(sol[4]) - max(3, 0.002 * len(sol[4]["board_residuals"]) +
+                                                     0.002 * len(sol[4]["wand_residuals"])):
+            sol, refined = sol2, True
+    cams_f, poses_f, wc_f, wd_f, info = sol
+    timings["bundle adjustment"] = seconds
 
     # ---- world frame
     T_cam_f = [rt_to_T(cams_f[i, :3], cams_f[i, 3:6]) for i in range(C)]
@@ -500,7 +518,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         "board_views": len([v for v in pose_names if v != FLOOR_VIEW]),
         "wand_frames": int(len(wand_frames)), "wand_ends_flipped": int(n_flipped),
         "initialised_from": init_by, "root_camera": names[root], "world_frame": world,
-        "floor": FLOOR_VIEW in pose_index, "intrinsics_refined": bool(refine),
+        "floor": FLOOR_VIEW in pose_index, "intrinsics_refined": refined,
         "bundle_adjustment": {k: info[k] for k in ("iterations", "evaluations", "cost", "status",
                                                    "parameters", "residuals")},
         "intrinsics_only": False, "timings": dict(timings),

@@ -289,9 +289,9 @@ def transcode(data: bytes, processor: int, name: str = "<c3d>") -> bytes:
     out = np.frombuffer(data, np.uint8).copy()
 
     def conv(kind: str, off: int, count: int) -> None:
-        n = (2 if kind == "i2" else 4) * count
-        seg = out[off:off + n]
-        seg = seg[: seg.size // (2 if kind == "i2" else 4) * (2 if kind == "i2" else 4)]
+        size = 2 if kind == "i2" else 4
+        seg = out[off:off + size * count]
+        seg = seg[: seg.size // size * size]  # whole values only (a file may end inside one)
         if kind == "i2":
             v = _i16(seg, src)
             out[off:off + seg.size] = v.astype(">i2" if dst == 86 else "<i2").view(np.uint8)
@@ -320,17 +320,19 @@ def transcode(data: bytes, processor: int, name: str = "<c3d>") -> bytes:
 
 def decode_points(data: bytes, header: C3DHeader, n_points: int, n_frames: int, scale: float,
                   data_start: int, analog_per_frame: int | None = None):
-    """Points of the data section decoded with numpy: (F, P, 3) coordinates in the file's units (NaN for
-    invalid samples) and (F, P) residuals in the file's units (NaN where invalid). Independent of ezc3d:
-    used for files of more than 65535 frames and to cross-check it."""
+    """Points of the data section decoded with numpy (no loop over frames): (F, P, 3) coordinates in the
+    file's units (NaN for invalid samples) and (F, P) residuals in the file's units (NaN where invalid).
+    A frame is 4 words per point then ``analog_per_frame`` analog words (default: the header's count)."""
     proc = header.processor
     analog = header.analog_per_frame if analog_per_frame is None else analog_per_frame
     per_frame = 4 * n_points + analog
     elem = 4 if scale < 0 else 2
     start = (data_start - 1) * 512
     raw = np.frombuffer(data, np.uint8, count=n_frames * per_frame * elem, offset=start)
-    vals = _f32(raw, proc) if elem == 4 else _i16(raw, proc).astype(np.float64)
-    block = vals.reshape(n_frames, per_frame)[:, :4 * n_points].reshape(n_frames, n_points, 4)
+    # The point words only (analog samples are skipped before anything is converted), then decoded.
+    points = np.ascontiguousarray(raw.reshape(n_frames, per_frame * elem)[:, :4 * n_points * elem])
+    vals = _f32(points.reshape(-1), proc) if elem == 4 else _i16(points.reshape(-1), proc).astype(np.float64)
+    block = vals.reshape(n_frames, n_points, 4)
     xyz = block[..., :3] * (1.0 if elem == 4 else scale)
     word = np.round(block[..., 3]).astype(np.int64)
     invalid = word < 0

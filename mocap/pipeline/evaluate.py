@@ -350,6 +350,17 @@ def _truth_files(truth_dir: Path) -> dict[str, Path]:
     return {k: truth_dir / v for k, v in names.items()}
 
 
+def _bvh_frame(out_dir: Path) -> dict:
+    """Units and up axis the run's export wrote motion.bvh in (its report's settings), default cm, Y-up."""
+    import json
+
+    try:
+        st = json.loads((out_dir / "reports" / "export.json").read_text(encoding="utf-8"))["settings"]
+        return {"units": str(st.get("bvh_units", "cm")), "up": str(st.get("bvh_up", "y"))}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {"units": "cm", "up": "y"}
+
+
 def evaluate(output_dir, truth_dir, *, match_tol: float = 0.01, markerset=None) -> dict:
     """Every metric that the files present allow: ``output_dir`` holds calibration.toml, markers.trc
     (or .c3d), motion.bvh (any may be absent); ``truth_dir`` the truth files (or is a session folder).
@@ -412,7 +423,7 @@ def evaluate(output_dir, truth_dir, *, match_tol: float = 0.01, markerset=None) 
 
     mo = out_dir / "motion.bvh"
     if mo.is_file():
-        motion = read_bvh(mo)
+        motion = read_bvh(mo, **_bvh_frame(out_dir))
         if truth_motion is not None:
             joints = _marker_joints(truth_motion.skeleton, ms) if ms is not None else None
             res["motion"] = motion_errors(motion, truth_motion, joints=joints)

@@ -347,8 +347,9 @@ def build_report(session_dir, *, animation: bool = True) -> str:
 
         markers = read_trc(out / "markers.trc")
     if (out / "motion.bvh").is_file():
-        motion = read_bvh(out / "motion.bvh", units=(reports.get("export", {}).get("settings") or {}).get(
-            "bvh_units", "cm"), up=(reports.get("export", {}).get("settings") or {}).get("bvh_up", "y"))
+        from mocap.pipeline.evaluate import _bvh_frame
+
+        motion = read_bvh(out / "motion.bvh", **_bvh_frame(out))
 
     if (out / "calibration.toml").is_file():
         rig, _ = read_calibration(out / "calibration.toml")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocap.cameras import CameraRig
-from mocap.reconstruct.triangulation import triangulate_dense
+from mocap.reconstruct.triangulation import _Cams, _linear, triangulate_dense
 
 __all__ = ["CorrespondenceResult", "epipolar_pairs", "correspond"]
 
@@ -133,21 +133,35 @@ def epipolar_pairs(rig: CameraRig, i: int, j: int, frame_a, xn_a, frame_b, xn_b,
         ia, ib = np.concatenate([ia, ia2]), np.concatenate([ib, ib2])
     # exact test: symmetric epipolar distance in pixels
     l_j = la[ia]
-    d_j = np.abs(np.einsum("ki,ki->k", l_j, hb[ib])) / np.hypot(l_j[:, 0], l_j[:, 1]) * fj
+    xb = xn_b[ib]
+    d_j = np.abs(l_j[:, 0] * xb[:, 0] + l_j[:, 1] * xb[:, 1] + l_j[:, 2]) * fj / np.hypot(l_j[:, 0],
+                                                                                      l_j[:, 1])
+    ok = d_j < tol_px
+    ia, ib = ia[ok], ib[ok]
     l_i = _mm(hb[ib], E)
-    d_i = np.abs(np.einsum("ki,ki->k", l_i, ha[ia])) / np.hypot(l_i[:, 0], l_i[:, 1]) * fi
-    ok = (d_j < tol_px) & (d_i < tol_px)
+    xa = xn_a[ia]
+    d_i = np.abs(l_i[:, 0] * xa[:, 0] + l_i[:, 1] * xa[:, 1] + l_i[:, 2]) * fi / np.hypot(l_i[:, 0],
+                                                                                      l_i[:, 1])
+    ok = d_i < tol_px
     return ia[ok], ib[ok]
 
 
+def _dot(u, v):
+    return u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1] + u[:, 2] * v[:, 2]
+
+
 def _midpoints(O1, d1, O2, d2):
-    """Closest-approach midpoints of rays O1 + s d1, O2 + t d2 (all (K, 3)), and s, t (depth along d)."""
+    """Closest-approach midpoints of rays O1 + s d1, O2 + t d2 (d (K, 3); O (3,) or (K, 3)), and s, t (depth
+    along d)."""
     w = O1 - O2
-    a = np.einsum("ki,ki->k", d1, d1)
-    b = np.einsum("ki,ki->k", d1, d2)
-    c = np.einsum("ki,ki->k", d2, d2)
-    d = np.einsum("ki,ki->k", d1, w)
-    e = np.einsum("ki,ki->k", d2, w)
+    a = _dot(d1, d1)
+    b = _dot(d1, d2)
+    c = _dot(d2, d2)
+    if w.ndim == 1:
+        d = d1[:, 0] * w[0] + d1[:, 1] * w[1] + d1[:, 2] * w[2]
+        e = d2[:, 0] * w[0] + d2[:, 1] * w[1] + d2[:, 2] * w[2]
+    else:
+        d, e = _dot(d1, w), _dot(d2, w)
     den = a * c - b * b
     den = np.where(np.abs(den) > 1e-15, den, np.nan)
     s = (b * e - c * d) / den
@@ -166,7 +180,7 @@ def _project_norm(rig_R, rig_t, k, X):
 
 def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar_px: float = 2.0,
                reprojection_px: float = 2.0, min_cameras: int = 3, max_residual_px: float = 1.5,
-               outlier_px: float = 1.0, iterations: int = 3, passes: int = 2) -> CorrespondenceResult:
+               outlier_px: float = 1.0, iterations: int = 2, passes: int = 2) -> CorrespondenceResult:
     """3D points from unlabelled detections (rows ``frame``, ``camera``, raw pixels ``xy``, undistorted
     normalised ``xn``); see the module docstring. Thresholds in pixels. After the first pass, the
     detections left unused are matched again (``passes`` in all): blobs freed by a rejected or split
@@ -207,10 +221,14 @@ def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar
                                 stats)
 
 
-def _all_pairs(rig, frame, camera, xn, epipolar_px):
+def _all_pairs(rig, frame, camera, xn, epipolar_px, dirs=None):
+    """Epipolar candidate pairs (a, b) of every camera pair (camera a < camera b); with ``dirs`` (N, 3) the
+    world ray directions, also their midpoints (K, 3) and whether they lie in front of both cameras."""
     C = rig.n_cameras
+    centers = np.asarray(rig.centers)
     rows_of = [np.flatnonzero(camera == c) for c in range(C)]
     pair_a, pair_b = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    mids, fronts = [np.zeros((0, 3))], [np.zeros(0, bool)]
     for i in range(C):  # a loop over camera pairs; each pair is vectorised over all frames
         for j in range(i + 1, C):
             A, B = rows_of[i], rows_of[j]
@@ -219,7 +237,13 @@ def _all_pairs(rig, frame, camera, xn, epipolar_px):
             ia, ib = epipolar_pairs(rig, i, j, frame[A], xn[A], frame[B], xn[B], epipolar_px)
             pair_a.append(A[ia])
             pair_b.append(B[ib])
-    return np.concatenate(pair_a), np.concatenate(pair_b)
+            if dirs is not None:
+                X, s, t = _midpoints(centers[i], dirs[A[ia]], centers[j], dirs[B[ib]])
+                mids.append(X)
+                fronts.append((s > 0) & (t > 0))
+    if dirs is None:
+        return np.concatenate(pair_a), np.concatenate(pair_b)
+    return np.concatenate(pair_a), np.concatenate(pair_b), np.concatenate(mids), np.concatenate(fronts)
 
 
 def _two_view_points(rig, frame, camera, xy, xn, epipolar_px, max_residual_px, iterations):
@@ -253,7 +277,6 @@ def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, repr
     xn = np.asarray(xn, np.float64)
     N, C = frame.shape[0], rig.n_cameras
     R, tv = np.asarray(rig.R), np.asarray(rig.tvec)
-    centers = np.asarray(rig.centers)
     f = 0.5 * (rig.K[:, 0, 0] + rig.K[:, 1, 1])
     rows_of = [np.flatnonzero(camera == c) for c in range(C)]
     # world ray directions of every detection
@@ -264,7 +287,7 @@ def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, repr
     stats = {"detections": int(N)}
 
     # 1. epipolar candidates for every camera pair
-    ea, eb = _all_pairs(rig, frame, camera, xn, epipolar_px)
+    ea, eb, X_ab, front = _all_pairs(rig, frame, camera, xn, epipolar_px, dirs)
     stats["epipolar_pairs"] = int(ea.size)
 
     # CSR of candidates per (blob, other camera), both directions
@@ -276,8 +299,6 @@ def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, repr
     csr = np.searchsorted(key[o], np.arange(N * C + 1))
 
     # 2. triangles: pair (a, b) in cameras i < j, third blob c of camera k > j among a's candidates
-    X_ab, s_ab, t_ab = _midpoints(centers[camera[ea]], dirs[ea], centers[camera[eb]], dirs[eb])
-    front = (s_ab > 0) & (t_ab > 0)
     tri = []
     for k in range(C):
         sel = np.flatnonzero(front & (camera[eb] < k))
@@ -382,7 +403,9 @@ def _split_conflicts(rig, tri, t_comp, members, cinv, camera, xn, xy, f, R, tv, 
     V3 = np.full((T, C), -1, np.int64)
     for k in range(3):
         V3[np.arange(T), camera[tri[:, k]]] = tri[:, k]
-    r3 = _triangulate_views(rig, V3, xn, xy, 3, np.inf, 0)  # linear: only to find the other views
+    seen3 = V3 >= 0
+    w3 = seen3.astype(np.float64)
+    X = _linear(_Cams(rig), np.where(seen3[..., None], xn[np.maximum(V3, 0)], 0.0), w3)  # to find the views
     # extend each triangle with the blobs of its component that it reprojects onto (the best per camera)
     order = np.argsort(cinv, kind="stable")
     mem_sorted = members[order]
@@ -395,7 +418,7 @@ def _split_conflicts(rig, tri, t_comp, members, cinv, camera, xn, xy, f, R, tv, 
     cam = camera[blob]
     free = V3[ti, cam] < 0
     ti, blob, cam = ti[free], blob[free], cam[free]
-    X = r3.xyz[ti]
+    X = X[ti]
     d = np.full(ti.size, np.inf)
     for k in range(C):
         s = np.flatnonzero(cam == k)
@@ -410,7 +433,13 @@ def _split_conflicts(rig, tri, t_comp, members, cinv, camera, xn, xy, f, R, tv, 
     first[1:] = (ti[1:] != ti[:-1]) | (cam[1:] != cam[:-1])
     Vh = V3.copy()
     Vh[ti[first], cam[first]] = blob[first]
-    Vh = np.unique(Vh, axis=0)  # the triangles of one marker mostly extend to the same views
+    # the triangles of one marker mostly extend to the same views: keep one of each (rows hashed)
+    h = np.zeros(Vh.shape[0], np.uint64)
+    with np.errstate(over="ignore"):
+        for c in range(C):
+            h = (h ^ (Vh[:, c] + 1).astype(np.uint64)) * np.uint64(0x9E3779B97F4A7C15)
+    _, first_row = np.unique(h, return_index=True)
+    Vh = Vh[np.sort(first_row)]
     res = _triangulate_views(rig, Vh, xn, xy, min_cameras, outlier_px, iterations)
     Vh = np.where(res.used, Vh, -1)
     score = res.n_cameras * 1000.0 - np.nan_to_num(res.residual, nan=999.0)

@@ -54,7 +54,8 @@ class LabelOptions:
     seed; seed_min_length: trajectories shorter than this do not take part in the seed; tol_exact: error
     allowed on an exact (same-joint) distance; tol_bound: slack on the distance bounds;
     upright_tolerance_deg: tilt allowed for trunk segments at the seed; trunk_tol: largest distance of a
-    trunk marker from the trunk's rigid fit to the rest template at the seed (the trunk bends little); max_speed: continuity limit
+    trunk marker from the trunk's rigid fit to the rest template at the seed (the trunk bends little);
+    trunk_twist_deg: largest rotation between two trunk segments at the seed; max_speed: continuity limit
     between pieces of one label; min_length: shorter trajectories are left unlabelled; margin: the best
     candidate's cost must be at least ``margin`` below the second's (costs: squared exact-distance
     error in units of tol_exact, 2 without one; half the squared prediction error in units of its
@@ -72,6 +73,7 @@ class LabelOptions:
     tol_bound: float = 0.01
     upright_tolerance_deg: float = 60.0
     trunk_tol: float = 0.1
+    trunk_twist_deg: float = 90.0
     max_speed: float = 15.0
     min_length: int = 3
     margin: float = 1.0
@@ -98,7 +100,7 @@ def _kabsch_rms(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray]:
 class _Seed:
     """Depth-first search with forward checking for the seed window's labels."""
 
-    def __init__(self, tpl: Template, opt: LabelOptions, x: np.ndarray):
+    def __init__(self, tpl: Template, opt: LabelOptions, x: np.ndarray, fixed: np.ndarray | None = None):
         # x: (W, C, 3) candidate positions over the window (NaN where unseen).
         self.tpl, self.opt = tpl, opt
         m = tpl.rest.shape[0]
@@ -132,7 +134,9 @@ class _Seed:
         self.best_cost = np.inf
         self.best = None
         self.nodes = 0
-        self.floor = _MISS * max(0, m - c) + 1e-9 * 0 + 0.5  # a solution this cheap is not improved on
+        self.floor = _MISS * max(0, m - c) + 0.5  # a solution this cheap is not improved on
+        # fixed: (C,) the label a candidate already carries, or -1
+        self.fixed = np.full(c, -1, dtype=np.int64) if fixed is None else np.asarray(fixed, dtype=np.int64)
         self.n_exact = tpl.exact.sum(axis=1)
         self.cos_up = np.cos(np.radians(opt.upright_tolerance_deg))
         self.group_of = np.full(m, -1)
@@ -156,10 +160,22 @@ class _Seed:
 
     def _trunk_ok(self, asg: np.ndarray) -> bool:
         """The trunk's labelled markers (root to head) fit the rest template as one body within
-        ``trunk_tol`` (a head facing backwards, or front and back markers swapped, do not)."""
+        ``trunk_tol``, and its segments with three or more labelled markers turn less than
+        ``trunk_twist_deg`` from one another (a head facing backwards, or front and back markers
+        swapped, do not)."""
         idx = np.flatnonzero(self.tpl.upright & (asg >= 0))
         if idx.size < 4 or np.unique(self.tpl.joint[idx]).size < 2:
             return True
+        rots = []
+        for g in self.tpl.groups:
+            gi = g[self.tpl.upright[g] & (asg[g] >= 0)]
+            if gi.size >= 3:
+                rots.append(_kabsch_rms(self.tpl.rest[gi], self.y[asg[gi]])[1])
+        cos_max = np.cos(np.radians(self.opt.trunk_twist_deg))
+        for i in range(len(rots)):
+            for j in range(i + 1, len(rots)):
+                if (np.trace(rots[i].T @ rots[j]) - 1) / 2 < cos_max:
+                    return False
         y = self.y[asg[idx]]
         a = self.tpl.rest[idx]
         _, r = _kabsch_rms(a, y)
@@ -229,11 +245,45 @@ class _Seed:
                      for hs, u in zip(hyps, units, strict=True)]
         self.hcost = [np.array([c for _, c in hs], dtype=np.float64) for hs in hyps]
         asg = np.full(self.m, -1, dtype=np.int64)
-        opts = {v: np.arange(len(hyps[v])) for v in range(len(units))}
+        fc = np.flatnonzero(self.fixed >= 0)
+        asg[self.fixed[fc]] = fc
+        opts = {}
+        for v, u in enumerate(units):
+            idx = np.arange(len(hyps[v]))
+            hm = self.hmat[v]
+            inside = asg[u] >= 0
+            if inside.any():  # hypotheses must keep the labels already given
+                idx = idx[(hm[:, inside] == asg[u][inside]).all(axis=1)] if hm.size else idx
+            out_l = np.setdiff1d(self.fixed[fc], u)
+            if out_l.size:
+                idx = self._filter(v, idx, out_l, asg[out_l])
+            if inside.all():
+                idx = idx[:1]
+            opts[v] = idx
         self._dfs_units(asg, opts, 0.0)
         if self.best is None:
-            return np.full(self.m, -1, dtype=np.int64)
-        return self.best
+            return asg
+        return self._unique(self.best)
+
+    def _unique(self, asg: np.ndarray) -> np.ndarray:
+        """Drop a label resting on one trajectory alone (a single marker, or one marker of a segment)
+        when another unplaced label would fit that trajectory as well (e.g. one head marker: which one?)."""
+        out = asg.copy()
+        for u in self.units:
+            placed_u = u[asg[u] >= 0]
+            if placed_u.size != 1 or (self.fixed >= 0).any() and self.fixed[asg[placed_u[0]]] >= 0:
+                continue
+            a = int(placed_u[0])
+            f = int(asg[a])
+            others = np.flatnonzero(asg >= 0)
+            others = others[others != a]
+            free = np.flatnonzero(asg < 0)
+            if not free.size:
+                continue
+            ok = self.compat[free[:, None], others[None, :], f, asg[others][None, :]].all(axis=1)
+            if ok.any():
+                out[a] = -1
+        return out
 
     def _filter(self, v: int, idx: np.ndarray, unit: np.ndarray, h: np.ndarray) -> np.ndarray:
         """The hypotheses ``idx`` of unit ``v`` consistent with ``unit`` placed as ``h``."""

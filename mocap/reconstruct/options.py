@@ -28,7 +28,7 @@ class ReconstructOptions:
     reprojection_px: float = 2.0
     outlier_px: float = 1.0
     max_residual_px: float = 1.5
-    iterations: int = 3
+    iterations: int = 2
     passes: int = 2
     labelled_min_cameras: int = 2
     max_spline_gap: int = 10

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap.camera_model import undistort_points
+from mocap.camera_model import distort, undistort_points
 from mocap.cameras import CameraRig
 
 __all__ = ["TriangulationResult", "undistort_detections", "triangulate_dense", "to_dense",
@@ -43,15 +43,24 @@ def camera_offsets(camera: np.ndarray, n_cameras: int):
 
 def undistort_detections(rig: CameraRig, camera, xy) -> np.ndarray:
     """(N, 2) undistorted normalised coordinates of raw pixels ``xy`` (N, 2) seen by cameras ``camera``
-    (N,)."""
+    (N,): the camera model's Newton inverse, 4 steps, then 12 for the few points not yet within 1e-6 px."""
     camera = np.asarray(camera, np.int64)
     xy = np.asarray(xy, np.float64).reshape(-1, 2)
     out = np.empty_like(xy)
     order, off = camera_offsets(camera, rig.n_cameras)
     for c in range(rig.n_cameras):  # a loop over cameras, each vectorised
         idx = order[off[c]:off[c + 1]]
-        if idx.size:
-            out[idx] = undistort_points(rig, c, xy[idx])
+        if idx.size == 0:
+            continue
+        xn = undistort_points(rig, c, xy[idx], iterations=4)
+        K = rig.K[c]
+        xd = distort(rig.dist[c], xn)
+        u = K[0, 0] * xd[:, 0] + K[0, 1] * xd[:, 1] + K[0, 2]
+        v = K[1, 1] * xd[:, 1] + K[1, 2]
+        slow = np.flatnonzero(~(np.hypot(u - xy[idx, 0], v - xy[idx, 1]) < 1e-6))
+        if slow.size:
+            xn[slow] = undistort_points(rig, c, xy[idx[slow]], iterations=12)
+        out[idx] = xn
     return out
 
 
@@ -161,7 +170,7 @@ def reprojection_errors(cams: _Cams, X, xy) -> np.ndarray:
     return np.where(zc > 1e-9, err, np.inf)
 
 
-def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 3, outlier_px: float = 2.0,
+def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 2, outlier_px: float = 2.0,
                       min_cameras: int = 2, max_drops: int = 2) -> TriangulationResult:
     """Triangulate P points from their views in a dense layout: ``xn`` (P, C, 2) undistorted normalised
     coordinates (anything where not seen), ``seen`` (P, C) bool; ``xy`` (P, C, 2) raw pixels for the
@@ -219,7 +228,7 @@ def to_dense(point, camera, values, n_points: int, n_cameras: int):
 
 
 def triangulate_labelled(rig: CameraRig, frame, camera, label, xy, xn, n_frames: int, n_labels: int, *,
-                         min_cameras: int = 2, outlier_px: float = 1.0, iterations: int = 3):
+                         min_cameras: int = 2, outlier_px: float = 1.0, iterations: int = 2):
     """Triangulate labelled detections: one point per (frame, label) seen by at least ``min_cameras``
     cameras (a second detection of a label in one camera and frame is ignored; label -1 is skipped).
 

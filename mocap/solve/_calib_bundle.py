@@ -16,8 +16,6 @@ import numpy as np
 
 from mocap.solve._segment_math import axis_rotation
 
-_DEBUG = False
-
 
 def _fk(parents, local, root_pos, offsets):
     F, n = local.shape[:2]
@@ -142,7 +140,6 @@ def bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w, bones, fi
                 local, root_pos, offsets, moff = new
                 costs.append(c_new)
                 lam = max(lam / 4.0, 1e-9)
-                if _DEBUG: print("it", len(costs) - 1, "lam", lam, "cost", c_new)
                 accepted = True
                 break
             lam *= 6.0
@@ -176,9 +173,11 @@ def _apply(plan, parents, cols, rw, local, root_pos, offsets, moff, dp, dg, bone
             local[:, j] = np.matmul(d, local[:, j])
         elif j in chan:
             if 0 in chan[j]:
-                local[:, j] = np.matmul(axis_rotation(np.broadcast_to(ax[0], (F, 3)), chan[j][0]), local[:, j])
+                r0 = axis_rotation(np.broadcast_to(ax[0], (F, 3)), chan[j][0])
+                local[:, j] = np.matmul(r0, local[:, j])
             if 1 in chan[j]:
-                local[:, j] = np.matmul(local[:, j], axis_rotation(np.broadcast_to(ax[1], (F, 3)), chan[j][1]))
+                r1 = axis_rotation(np.broadcast_to(ax[1], (F, 3)), chan[j][1])
+                local[:, j] = np.matmul(local[:, j], r1)
     offsets = offsets.copy()
     offsets[bones] += dg[:nb].reshape(-1, 3)
     moff = moff + dg[nb:].reshape(-1, 3) if fit_markers else moff

@@ -4,8 +4,9 @@ All functions work on many problems at once (a leading batch axis, usually frame
 numpy only: a batched ``np.linalg.svd`` / ``eigh`` of 10,000 3x3 matrices costs ~20 ms, this costs ~2 ms.
 
 A fit is described by its cross-covariance ``S = sum_i w_i a_i y_i^T`` (..., 3, 3) of vectors ``a_i`` to
-be rotated onto targets ``y_i``; the best rotation maximises ``sum_i w_i y_i . R a_i = tr(R S^T)``... i.e.
-minimises ``sum_i w_i |R a_i - y_i|^2``.
+be rotated onto targets ``y_i``; the best rotation maximises ``sum_i w_i y_i . R a_i``, i.e. minimises
+``sum_i w_i |R a_i - y_i|^2``. A prior towards a rotation R0 adds ``lam * R0^T``-type terms to S (for R0 = I:
+``lam * I``).
 """
 
 from __future__ import annotations

@@ -190,8 +190,8 @@ def build_model(skeleton: Skeleton, marker_joints, marker_offsets, marker_weight
             da.append(np.eye(3)[c])
     dj = np.array(dj, np.int64)
     subtree = moves[:, dj].astype(np.float64) if dj.size else np.zeros((mj.size, 0))
-    key = (skeleton.names, par.tobytes(), skeleton.offsets.tobytes(), tuple(skeleton.channels), mj.tobytes(),
-           off.tobytes(), w.tobytes(), None if limits is None else
+    # The compiled solver depends on the topology only (lengths, offsets and weights are its arguments).
+    key = (skeleton.up, par.tobytes(), tuple(skeleton.channels), mj.tobytes(), None if limits is None else
            (limits.orders, limits.signs.tobytes(), limits.lower.tobytes(), limits.upper.tobytes()))
     return IKModel(skeleton, mj, off, w, dj, np.array(dk, np.int64), np.array(ds, np.int64),
                    np.array(da, np.float64).reshape(-1, 3), subtree, limits, key)
@@ -236,7 +236,13 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     J, D = sk.n_joints, model.n_dofs
     P = len(sk.position_joints)
     mj = jnp.asarray(model.marker_joints)
-    off = jnp.asarray(model.marker_offsets)
+    # Lengths are arguments, not constants: one compiled solver serves every skeleton of the same
+    # topology (a calibrated one, another subject). FK runs on a copy of the skeleton whose every joint
+    # has position channels, fed the rest offsets (or the position channels' values).
+    xyz = ("Xposition", "Yposition", "Zposition")
+    fk_sk = Skeleton(sk.names, sk.parents, np.zeros((sk.n_joints, 3)),
+                     tuple(xyz + tuple(c for c in ch if c in ROTATION_CHANNELS) for ch in sk.channels))
+    pos_joints = jnp.asarray(sk.position_joints)
     subtree = jnp.asarray(model.subtree)
     dof_joint = jnp.asarray(model.dof_joint)
     kind = model.dof_kind
@@ -321,11 +327,12 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         jw = jm * jnp.repeat(wi, 3)[:, None]
         return jw.T @ jm, jw.T @ r.reshape(-1)
 
-    def fk(q, t):
-        return forward_kinematics(sk, q, t)
+    def fk(q, t, geom):
+        lpos = geom[0].at[pos_joints].set(t) if P else geom[0]
+        return forward_kinematics(fk_sk, q, lpos)
 
-    def markers(wq, wp):
-        return wp[mj] + quat_apply(wq[mj], off)
+    def markers(wq, wp, geom):
+        return wp[mj] + quat_apply(wq[mj], geom[1])
 
     def update(q, t, wq, delta):
         """New local rotations (J,4) and positions (P,3) after the step ``delta`` (D,)."""
@@ -397,10 +404,10 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         own = quat_apply(q[:, None, :], s_axis)
         return s_world * world + s_parent * s_axis + s_own * own
 
-    def evaluate(q, t, obs, w, qref, tref):
+    def evaluate(q, t, obs, w, qref, tref, geom):
         """Total cost, and what the linearisation needs."""
-        wq, wp = fk(q, t)
-        x = markers(wq, wp)
+        wq, wp = fk(q, t, geom)
+        x = markers(wq, wp, geom)
         r = x - obs
         s2 = jnp.sum(r * r, axis=-1)
         if robust:
@@ -416,11 +423,12 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
             cost = cost + 0.5 * jnp.sum(dt * dt)
         return cost, (wq, wp, x, r, wi, pv)
 
-    def cost_only(q, t, obs, w, qref, tref):
-        return evaluate(q, t, obs, w, qref, tref)[0]
+    def cost_only(q, t, obs, w, qref, tref, geom):
+        return evaluate(q, t, obs, w, qref, tref, geom)[0]
 
-    def normal_equations(q, t, obs, w, qref, tref):
-        cost, (wq, wp, x, r, wi, pv) = evaluate(q, t, obs, w, qref, tref)
+    def linearise(q, t, aux, qref, tref):
+        """H and g at (q, t) from its evaluation ``aux`` (no forward kinematics here)."""
+        wq, wp, x, r, wi, pv = aux
         parent_q = jnp.concatenate([wq, jnp.array([[1.0, 0.0, 0.0, 0.0]])])[dof_parent]
         own_q = wq[dof_joint]
         a = jnp.where(k_world[:, None], axis,
@@ -436,40 +444,46 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
             sw2 = opts.smooth_translation_weight ** 2
             h = h.at[trans_dof, trans_dof].add(sw2)
             g = g.at[trans_dof].add(sw2 * (t - tref).reshape(-1)[trans_slot])
-        return cost, h, g, wq
+        return h, g
 
-    def one_frame(q, t, obs, w, qref, tref, n_iter, lam0):
+    def normal_equations(q, t, obs, w, qref, tref, geom):
+        cost, aux = evaluate(q, t, obs, w, qref, tref, geom)
+        h, g = linearise(q, t, aux, qref, tref)
+        return cost, h, g, aux[0]
+
+    def one_frame(q, t, obs, w, qref, tref, n_iter, lam0, geom):
+        """n_iter LM iterations of one frame. One forward kinematics per iteration: the trial point's
+        evaluation becomes the next linearisation point when the step is accepted."""
         wsum = jnp.maximum(jnp.sum(w), 1e-12)
 
         def body(_, state):
-            q, t, lam, cost, done, iters = state
-            c0, h, g, wq = normal_equations(q, t, obs, w, qref, tref)
+            q, t, lam, cost, aux, done, iters = state
+            h, g = linearise(q, t, aux, qref, tref)
             damp = lam * (jnp.diag(h) + 1e-9 * (1.0 + jnp.max(jnp.diag(h))))
             chol = jnp.linalg.cholesky(h + jnp.diag(damp) + 1e-12 * eye)
             step = -jax.scipy.linalg.cho_solve((chol, True), g)
             step = jnp.where(jnp.isfinite(step), step, 0.0)
-            qn, tn = update(q, t, wq, step)
-            cn = cost_only(qn, tn, obs, w, qref, tref)
-            accept = (cn <= c0) & jnp.isfinite(cn)
+            qn, tn = update(q, t, aux[0], step)
+            cn, auxn = evaluate(qn, tn, obs, w, qref, tref, geom)
+            accept = (cn <= cost) & jnp.isfinite(cn) & ~done
             # Converged when the step moves the markers by less than move_tol (RMS, from the
             # linearisation): a weakly determined direction (an unobservable twist) that creeps on
             # does not keep a frame going. Or when the step is tiny in every parameter.
             moved = jnp.sqrt(jnp.maximum(step @ (h @ step), 0.0) / wsum)
             small = (moved < opts.move_tol) | (jnp.max(jnp.abs(step)) < opts.x_tol)
             conv = (accept & small) | (lam > 1e12)
-            keep = done
-            q = jnp.where(keep | ~accept, q, qn)
-            t = jnp.where(keep | ~accept, t, tn)
-            lam = jnp.where(keep, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
-            cost = jnp.where(keep, cost, jnp.where(accept, cn, c0))
-            iters = iters + jnp.where(keep, 0, 1)
-            return q, t, lam, cost, done | conv, iters
+            q, t, cost, aux = jax.tree_util.tree_map(lambda new, old: jnp.where(accept, new, old),
+                                                     (qn, tn, cn, auxn), (q, t, cost, aux))
+            lam = jnp.where(done, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
+            iters = iters + jnp.where(done, 0, 1)
+            return q, t, lam, cost, aux, done | conv, iters
 
-        state = (q, t, lam0, jnp.inf, jnp.array(False), jnp.array(0))
-        q, t, lam, cost, done, iters = jax.lax.fori_loop(0, n_iter, body, state)
+        cost, aux = evaluate(q, t, obs, w, qref, tref, geom)
+        state = (q, t, lam0, cost, aux, jnp.array(False), jnp.array(0))
+        q, t, lam, cost, aux, done, iters = jax.lax.fori_loop(0, n_iter, body, state)
         return q, t, lam, cost, done, iters
 
-    batched = jax.vmap(one_frame, in_axes=(0, 0, 0, 0, 0, 0, None, 0))
+    batched = jax.vmap(one_frame, in_axes=(0, 0, 0, 0, 0, 0, None, 0, None))
     return {"jit": jax.jit(batched), "normal_equations": normal_equations, "update": update,
             "cost": cost_only, "fk": fk, "markers": markers, "one_frame": one_frame,
             "prior_values": prior_values}
@@ -487,7 +501,7 @@ def _compiled(model_key, model_ref, opts: IKOptions, use_smooth: bool, batch: in
     t0 = time.perf_counter()
     spec = (jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)), jnp.zeros((batch, M, 3)),
             jnp.zeros((batch, M)), jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)),
-            jnp.int64(1), jnp.zeros(batch))
+            jnp.int64(1), jnp.zeros(batch), (jnp.zeros((J, 3)), jnp.zeros((M, 3))))
     compiled = f.lower(*spec).compile()
     return compiled, time.perf_counter() - t0
 
@@ -556,6 +570,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
         tref = np.asarray(reference[1], np.float64)
     else:
         qref, tref = q, t
+    geom = (np.asarray(sk.offsets, np.float64), np.asarray(model.marker_offsets, np.float64))
     lam = np.full(F, 1e-3)
     iters = np.zeros(F, np.int64)
     done = np.zeros(F, bool)
@@ -578,7 +593,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
         for start in range(0, todo.size, size):
             idx = todo[start:start + size]
             pad = np.concatenate([idx, np.full(size - idx.size, idx[-1])])
-            out = fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter), lam[pad])
+            out = fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter), lam[pad], geom)
             qo, to, lo, co, do, io = (np.asarray(a) for a in out)
             n = idx.size
             q[idx], t[idx], lam[idx], cost[idx] = qo[:n], to[:n], lo[:n], co[:n]
@@ -589,5 +604,4 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
         used += n_iter
         todo = np.flatnonzero(~done)
         n_iter = opts.more_iterations
-    del sk
     return IKResult(q, t, iters, done, cost, compile_s, solve_s, calls)

@@ -47,8 +47,6 @@ from mocap.markerset import Markers, MarkerSet
 from mocap.motion import Motion
 from mocap.skeleton import ROTATION_CHANNELS, Skeleton, length_scale
 from mocap.solve._segment_math import (
-    axis_rotation,
-    best_axis_angle,
     best_rotation,
     kabsch,
     mat_to_quat,
@@ -108,7 +106,8 @@ def _spread(offsets: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
 def _make_plan(skeleton: Skeleton, markerset: MarkerSet) -> _Plan:
     if skeleton.up != "z":
-        raise ValueError(f"the skeleton must be Z-up like the markers (library frame), not {skeleton.up!r}-up")
+        raise ValueError(f"the skeleton must be Z-up like the markers (library frame), not "
+                         f"{skeleton.up!r}-up")
     n = skeleton.n_joints
     mjoint = markerset.check(skeleton)
     offsets = skeleton.offsets * length_scale(skeleton.units, "m")
@@ -449,7 +448,8 @@ def segment_poses(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *,
     for j in range(n):
         lr = rw[:, j] if par[j] < 0 else np.matmul(rw[:, par[j]].swapaxes(-1, -2), rw[:, j])
         local.append(np.ascontiguousarray(lr.transpose(1, 2, 0)))
-    root_pos = {int(j): np.ascontiguousarray(pw[:, j].T) for j in range(n) if par[j] < 0 and plan.translates[j]}
+    root_pos = {int(j): np.ascontiguousarray(pw[:, j].T) for j in range(n)
+                if par[j] < 0 and plan.translates[j]}
     yc = np.ascontiguousarray(y.transpose(2, 0, 1))
     if sweeps:
         _sweeps(plan, yc, w, local, root_pos, sweeps)
@@ -486,7 +486,6 @@ def initial_motion_with_flags(markers: Markers, skeleton: Skeleton, markerset: M
     from mocap.rotations import quat_continuous
 
     local, root_pos, flags = segment_poses(markers, skeleton, markerset, sweeps=sweeps)
-    par = skeleton.parents
     q = quat_continuous(mat_to_quat(local), axis=0)
     scale = length_scale("m", skeleton.units)
     pj = skeleton.position_joints

@@ -20,9 +20,10 @@ Method, on up to ``max_frames`` frames spread over the take (and up to 20 of the
    by a Schur complement, so the normal equations are as small as the geometry. This is SCoRE / SARA
    generalised to whole chains (a joint centre is the point that the offsets of both segments meet at), so
    it also calibrates segments with one or two markers (a thigh between pelvis and shank) and chains
-   through joints without markers (a neck). A small Tikhonov term (``regularisation`` x frames, m^-2)
-   pulls the offsets towards the given ones: it only decides what the frames do not (the position of a
-   hinge's centre along its axis).
+   through joints without markers (a neck). A Tikhonov term ``regularisation |o - o_given|^2`` pulls the
+   offsets towards the given ones; its default 0.01 is (1 mm marker noise / 1 cm prior uncertainty of a
+   bone)^2, so it only decides what the frames do not (the position of a hinge's centre along its axis,
+   the split of a chain whose joints always move together).
 4. **Marker offsets** (``fit_markers``): each marker's mean position in its segment's frame over the
    frames, the poses fixed (least squares per marker).
 
@@ -160,7 +161,7 @@ def sphere_centre(points: np.ndarray, weights: np.ndarray):
 
 
 def _sphere_restart(plan, parents, local, root_pos, offsets, y, w, bones, joints_report, names,
-                    min_move=0.003, min_cond=0.02) -> bool:
+                    min_move=0.003, min_cond=0.003) -> bool:
     """Replace the offsets of ball joints with two or more markers on their segment by the sphere-fit
     centre in the parent's frame where it moves them by more than ``min_move`` m (in place). The parent
     frames come from the top-down pass alone (``local``, ``root_pos``): segment by segment from their own
@@ -170,8 +171,8 @@ def _sphere_restart(plan, parents, local, root_pos, offsets, y, w, bones, joints
     for k in bones:
         m = plan.own[k]
         p = int(parents[k])
-        if m.size < 2 or plan.axes[k] is not None or p < 0:
-            continue
+        if m.size < 2 or plan.axes[k] is not None or p < 0 or plan.own[p].size < 2:
+            continue  # needs a ball joint, two markers on the segment, a parent frame from its own markers
         rel = np.einsum("fji,fmj->fmi", rw[:, p], y[:, m] - pw[:, p, None])
         c, _, cond = sphere_centre(rel, w[:, m])
         if c is None or cond < min_cond:
@@ -190,7 +191,7 @@ def _rms(res: np.ndarray) -> float:
 
 def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static: Markers | None = None,
                 max_frames: int = 400, iterations: int = 15, fit_markers: bool = True,
-                regularisation: float = 1e-5, sweeps: int = 8) -> tuple[Skeleton, MarkerSet, dict]:
+                regularisation: float = 1e-2, sweeps: int = 8) -> tuple[Skeleton, MarkerSet, dict]:
     """Calibrate bone offsets and marker offsets (see the module doc). Returns the calibrated skeleton
     (same names, hierarchy, channels and units), marker set, and a JSON-serialisable report: per joint the
     method and residual, per bone its length before and after (mm), marker RMS per iteration."""
@@ -234,18 +235,20 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
                 continue
             if plan.axes[k] is not None and plan.axes[k].shape[0] == 1:
                 _, _, cp, _, rms = sara_axis(rp, tp, rc, tc, ok, prior=offsets[k])
-                joints_report[sk_m.names[k]] = {"method": "SARA axis (hinge), centre on it nearest the skeleton's",
+                joints_report[sk_m.names[k]] = {"method": "SARA axis (hinge), centre on it nearest the "
+                                                          "skeleton's",
                                                 "functional_residual_mm": round(1e3 * rms, 3)}
             else:
                 cp, _, rms, _, cond = score_centre(rp, tp, rc, tc, ok)
                 if cond < 1e-3:
                     continue
-                joints_report[sk_m.names[k]] = {"method": "SCoRE", "functional_residual_mm": round(1e3 * rms, 3)}
+                joints_report[sk_m.names[k]] = {"method": "SCoRE",
+                                                "functional_residual_mm": round(1e3 * rms, 3)}
             offsets[k] = cp
 
     prior_o = offsets.copy()
     prior_d = moff.copy()
-    mu = regularisation * y.shape[0]
+    mu = regularisation
     sk_cur = Skeleton(sk_m.names, parents, offsets, sk_m.channels, sk_m.end_parents, sk_m.end_offsets, "m",
                       sk_m.up)
     ms_cur = MarkerSet(markerset.names, markerset.joints, moff, markerset.weights, markerset.name)
@@ -253,7 +256,8 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
     rms_before = _rms(_marker_residuals(plan, parents, local, root_pos, offsets, moff, y, vis))
     first = max(1, min(iterations // 3, 6))
     local, root_pos, offsets, moff, costs = bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w,
-                                                          bones, False, mu, prior_o, prior_d, iterations=first)
+                                                          bones, False, mu, prior_o, prior_d,
+                                                          iterations=first)
     # Once the long bones are right, the centre of a ball joint under a segment with two or more markers
     # (an ankle under the heel and toe markers) by a sphere fit in the parent's frame: a global estimate,
     # where the Gauss-Newton path from a far start (the foot rolled to make up for a wrong shank) is slow.
@@ -268,8 +272,8 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
         ms_cur = MarkerSet(markerset.names, markerset.joints, moff, markerset.weights, markerset.name)
         local, root_pos, _ = segment_poses(data, sk_cur, ms_cur, sweeps=sweeps, extra_sweeps=0)
     if iterations > first:
-        local, root_pos, offsets, moff, more = bundle_adjust(plan, parents, local, root_pos, offsets, moff, y, w,
-                                                             bones, False, mu, prior_o, prior_d,
+        local, root_pos, offsets, moff, more = bundle_adjust(plan, parents, local, root_pos, offsets, moff,
+                                                             y, w, bones, False, mu, prior_o, prior_d,
                                                              iterations=iterations - first)
         costs = costs + more[1:]
     if fit_markers:
@@ -296,13 +300,15 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
             offsets[k] = sk_m.offsets[k] * size
             ratio[k] = size
             joints_report[sk_m.names[k]] = {"method": "not observed (no markers below it): scaled by the "
-                                                      "median ratio of the observed bones", "scale": round(size, 6)}
+                                                      "median ratio of the observed bones",
+                                            "scale": round(size, 6)}
     ratio[[j for j in range(n) if parents[j] < 0]] = size
     end_offsets = sk_m.end_offsets * ratio[sk_m.end_parents][:, None]
 
     for k in bones:
         name = sk_m.names[k]
-        rep = joints_report.setdefault(name, {"method": "least squares over frames (chain)"})
+        rep = joints_report.setdefault(name, {})
+        rep.setdefault("method", "least squares over frames (chain)")
         if "SCoRE" in rep["method"] or "SARA" in rep["method"]:
             rep["method"] += ", refined by least squares over frames"
         own = plan.own[k]
@@ -311,8 +317,9 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
     bones_report = {}
     for k in range(n):
         if parents[k] >= 0:
+            after_mm = round(1e3 * float(np.linalg.norm(offsets[k])), 3)
             bones_report[sk_m.names[k]] = {"length_before_mm": round(1e3 * float(old_len[k]), 3),
-                                           "length_after_mm": round(1e3 * float(np.linalg.norm(offsets[k])), 3)}
+                                           "length_after_mm": after_mm}
     moved = np.linalg.norm(moff - markerset.offsets, axis=1)
     report = {
         "frames": int(y.shape[0]),
@@ -323,10 +330,11 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
         "marker_rms_mm_after": round(1e3 * rms_history[1], 4),
         "joints": joints_report,
         "bones": bones_report,
-        "markers_moved_mm": {nm: round(1e3 * float(v), 3) for nm, v in zip(markerset.names, moved, strict=True)},
+        "markers_moved_mm": {nm: round(1e3 * float(v), 3)
+                             for nm, v in zip(markerset.names, moved, strict=True)},
     }
     from_m = length_scale("m", skeleton.units)
-    out_sk = Skeleton(skeleton.names, skeleton.parents, offsets * from_m, skeleton.channels, skeleton.end_parents,
-                      end_offsets * from_m, skeleton.units, skeleton.up)
+    out_sk = Skeleton(skeleton.names, skeleton.parents, offsets * from_m, skeleton.channels,
+                      skeleton.end_parents, end_offsets * from_m, skeleton.units, skeleton.up)
     out_ms = MarkerSet(markerset.names, markerset.joints, moff, markerset.weights, markerset.name)
     return out_sk, out_ms, report
