@@ -138,7 +138,9 @@ def main() -> None:
     # ---- labelled triangulation
     fr, lab, xyz = ours_labelled(rig, det, F)
     n_pts = fr.size
+    c0 = time.process_time()
     t_ours = median_time(lambda: ours_labelled(rig, det, F), args.repeats)
+    cpu_ours = (time.process_time() - c0) / args.repeats
     err_ours = rms_mm(xyz, X[fr, lab])
     rows = [("mocap (batched LS + Gauss-Newton, outlier dropping)", n_pts, t_ours, err_ours)]
     views = dense_views(rig, det, fr, lab, len(det.label_names))
@@ -166,6 +168,8 @@ def main() -> None:
     for name, n, sec, err in rows:
         table.append(f"| {name} | {n} | {sec:.3f} | {n / sec:,.0f} | {ours_rate / (n / sec):.1f}x | "
                      f"{err:.3f} mm |")
+    table.append(f"| mocap, CPU time of the process | {n_pts} | {cpu_ours:.3f} (CPU) | "
+                 f"{n_pts / cpu_ours:,.0f} | | |")
     print("\n".join(table))
 
     # ---- full unlabelled reconstruction
@@ -173,9 +177,11 @@ def main() -> None:
     from mocap.reconstruct import reconstruct
 
     unl = Detections(det.frame, det.camera, det.xy, det.camera_names)
-    totals, steps, res = [], {}, None
+    totals, cpus, steps, res = [], [], {}, None
     for _ in range(args.repeats):
+        c0 = time.process_time()
         res = reconstruct(unl, rig, 120.0, markerset=ms, skeleton=sk)
+        cpus.append(time.process_time() - c0)
         totals.append(res.timings["total"])
         for k, v in res.timings.items():
             steps.setdefault(k, []).append(v)
@@ -217,6 +223,7 @@ def main() -> None:
     step_rows = ["| step | median |", "|---|---|"]
     step_rows += [f"| {k} | {statistics.median(v):.2f} s |" for k, v in steps.items() if k != "total"]
     step_rows.append(f"| **total** (target < 20 s for 60 s) | **{statistics.median(totals):.2f} s** |")
+    step_rows.append(f"| CPU time of the process (total) | {statistics.median(cpus):.2f} s |")
     print("\n".join(step_rows))
     print("\n".join(quality))
     lines = [
@@ -229,7 +236,8 @@ def main() -> None:
         f"Machine: {machine()}. Versions: {versions('numpy', 'scipy', 'jax', 'aniposelib')}.",
         "",
         "Labelled triangulation (the same labelled detections; undistortion included; aniposelib's JAX "
-        "compilation excluded; the Python-loop peer on a random subset):",
+        "compilation excluded; the Python-loop peer on a random subset). Wall times; the development "
+        "machine is shared, so the process's CPU time is given too:",
         "",
         *table,
         "",

@@ -11,7 +11,10 @@ subject calibration" section of docs/benchmarks.md (other sections are kept), or
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +38,17 @@ BAR_S = 1.0  # initial solution, 10,000 frames
 BONE_BAR_MM = 3.0
 
 
+def _cpu_time(fn, repeats: int) -> float:
+    """Median process (CPU) time of ``repeats`` calls, seconds: less sensitive than wall time to other
+    work on a shared machine."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        times.append(time.process_time() - t0)
+    return statistics.median(times)
+
+
 def _noisy(motion, markerset, seed=0):
     mk = marker_trajectories(motion, markerset)
     rng = np.random.default_rng(seed)
@@ -53,11 +67,12 @@ def main(argv=None) -> int:
     walk = make_motion("walk", duration=(args.frames - 1) / 120.0)
     mk = _noisy(walk, ms)
     truth = walk.world_positions()
-    for label, sweeps in (("top-down pass only (no sweeps)", 0), ("default (3 sweeps)", 3)):
+    for label, sweeps in (("top-down pass only (no sweeps)", 0), ("default (2 sweeps)", 2), ("4 sweeps", 4)):
         t = median_time(lambda s=sweeps: initial_motion_with_flags(mk, sk, ms, sweeps=s), args.repeats)
+        cpu = _cpu_time(lambda s=sweeps: initial_motion_with_flags(mk, sk, ms, sweeps=s), args.repeats)
         motion, _ = initial_motion_with_flags(mk, sk, ms, sweeps=sweeps)
         err = np.linalg.norm(motion.world_positions() - truth, axis=-1) * 1e3
-        rows.append((f"initial solution, walk {mk.n_frames:,} frames, {label}", f"{t:.3f} s",
+        rows.append((f"initial solution, walk {mk.n_frames:,} frames, {label}", f"{t:.3f} s ({cpu:.3f})",
                      f"{mk.n_frames / t:,.0f} frames/s", f"joint error mean {err.mean():.2f} mm, "
                      f"median {np.median(err):.2f}, max {err.max():.1f}"))
 
@@ -68,6 +83,7 @@ def main(argv=None) -> int:
                    sk.units, sk.up)
     reps = max(1, min(args.repeats, 2))
     t = median_time(lambda: fit_subject(mk_rom, bad, ms), reps)
+    cpu = _cpu_time(lambda: fit_subject(mk_rom, bad, ms), reps)
     fitted, _, report = fit_subject(mk_rom, bad, ms)
     true_len = np.linalg.norm(sk.offsets, axis=1) * 1e3
     before = np.abs(np.linalg.norm(bad.offsets, axis=1) * 1e3 - true_len)
@@ -78,20 +94,22 @@ def main(argv=None) -> int:
     toes = after[[sk.index("LeftToeBase"), sk.index("RightToeBase")]].max()
     spine_sum = abs(np.linalg.norm(fitted.offsets[spine], axis=1).sum() * 1e3 - true_len[spine].sum())
     rows.append((f"subject calibration, rom {mk_rom.n_frames:,} frames ({report['frames']} used, "
-                 f"{report['iterations']} Gauss-Newton iterations)", f"{t:.2f} s", "",
+                 f"{report['iterations']} Gauss-Newton iterations)", f"{t:.2f} s ({cpu:.2f})", "",
                  f"bone length error max {after[obs].max():.2f} mm (before {before[obs].max():.1f}), "
                  f"mean {after[obs].mean():.2f}; Spine + Spine1 {spine_sum:.2f} mm, split "
                  f"{after[spine].max():.1f} mm; toes (not observed) {toes:.1f} mm; "
                  f"marker RMS {report['marker_rms_mm_before']:.2f} -> "
                  f"{report['marker_rms_mm_after']:.2f} mm"))
 
-    header = "| case | time | rate | quality |"
+    header = "| case | wall time (CPU time) | rate | quality |"
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     lines = [f"Machine: {machine()}; {versions('numpy')}. `python bench/bench_solve_init.py` (medians of "
              f"{args.repeats} runs, the calibration of {reps}); synthetic truth markers with 1 mm noise on "
              "the built-in subject (39 Plug-in Gait markers). Bars: the initial solution well under "
              f"{BAR_S:g} s for 10,000 frames; bone lengths within {BONE_BAR_MM:g} mm after calibration "
              "from a skeleton whose bones are off by up to 10 % (here seed 7); bones that the marker set "
-             "cannot observe are listed apart.", "", header, "|---|---|---|---|"]
+             f"cannot observe are listed apart. Load average during the run: {load} (a shared machine: "
+             "the CPU time is the steadier figure).", "", header, "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     print("\n".join(lines[2:]))
     if args.out:

@@ -98,12 +98,14 @@ def run_reconstruct(args) -> int:
         out = Path(args.output) if args.output else ins["root"] / "output" / "markers.trc"
         if args.output or out.parent.exists():  # SESSION/output/ is made after a successful run
             _check_output(out, args.force)
-        from mocap.reconstruct import ReconstructOptions
+        from mocap.reconstruct.pipeline import session_options
 
-        base = ReconstructOptions(**ins["options"]) if ins["options"] else None
-        res = reconstruct_session(args.input, calibration=args.calibration, options=_options(args, base))
-        if args.fps is not None and abs(args.fps - res.markers.rate) > 1e-9 * args.fps:
-            raise UsageError(f"--fps {args.fps:g} differs from the session's {res.markers.rate:g} Hz")
+        sess_fps = ins["fps"]
+        if (args.fps is not None and isinstance(sess_fps, int | float)
+                and abs(args.fps - sess_fps) > 1e-9 * args.fps):
+            raise UsageError(f"--fps {args.fps:g} differs from the session's {sess_fps:g} Hz")
+        res = reconstruct_session(args.input, calibration=args.calibration,
+                                  options=_options(args, session_options(ins)))
     else:
         ins = session_inputs(args.input) if session else None
         calibration = args.calibration or (ins["root"] / "output" / "calibration.toml" if ins else None)

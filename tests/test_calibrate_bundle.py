@@ -24,7 +24,8 @@ def _random_problem(rng, C=3, P=4, N=200, F=5, M=60):
     K[:, 0, 0] = rng.uniform(900, 1500, C)
     K[:, 1, 1] = K[:, 0, 0] * rng.uniform(0.99, 1.01, C)
     K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rng.uniform(600, 700, C), rng.uniform(300, 400, C), 1.0
-    dist = np.column_stack([rng.uniform(-0.3, 0.1, C), rng.uniform(-0.05, 0.1, C), rng.normal(0, 1e-3, (C, 2)),
+    dist = np.column_stack([rng.uniform(-0.3, 0.1, C), rng.uniform(-0.05, 0.1, C),
+                            rng.normal(0, 1e-3, (C, 2)),
                             rng.uniform(-0.01, 0.01, C)])
     rv = rng.normal(0, 0.3, (C, 3))
     rv[0] = 0.0  # the Jacobian at the identity rotation (series branch)
@@ -93,7 +94,8 @@ def test_wand_jacobian_matches_finite_differences_of_exact_model():
     for j in range(5):
         d = np.zeros_like(wv)
         d[:, j] = h
-        num = (wand_residuals(cams, wv + d, wd, e1, e2, w) - wand_residuals(cams, wv - d, wd, e1, e2, w)) / (2 * h)
+        num = (wand_residuals(cams, wv + d, wd, e1, e2, w)
+               - wand_residuals(cams, wv - d, wd, e1, e2, w)) / (2 * h)
         np.testing.assert_allclose(Jw[:, :, j], num, rtol=1e-4, atol=1e-4 * np.abs(num).max() + 1e-7)
 
 
@@ -124,7 +126,8 @@ def _exact_problem(rng, noise=0.0, outliers=0):
     cams = cam_vector(K, dist, rv, tv)
     gx, gy = np.meshgrid(np.arange(6) * 0.1, np.arange(4) * 0.1)
     obj = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(24)])
-    poses = np.column_stack([rng.normal(0, 0.4, (P, 3)), rng.normal(0, 0.3, (P, 2)), 1.0 + rng.normal(0, 0.2, P)])
+    poses = np.column_stack([rng.normal(0, 0.4, (P, 3)), rng.normal(0, 0.3, (P, 2)),
+                             1.0 + rng.normal(0, 0.2, P)])
     cam, pose = np.meshgrid(np.arange(C), np.arange(P), indexing="ij")
     cam = np.repeat(cam.ravel(), 24)
     pose = np.repeat(pose.ravel(), 24)
@@ -153,7 +156,8 @@ def test_recovers_exact_solution_from_perturbed_start(refine):
         start[:, 6:8] *= 1.02
         start[:, 10] *= 0.8
     p0 = poses + rng.normal(0, 0.01, poses.shape)
-    out, pf, _, _, info = bundle_adjust(BAProblem(start, free, p0, b, np.zeros((0, 3)), np.zeros((0, 3)), None))
+    none = np.zeros((0, 3))
+    out, pf, _, _, info = bundle_adjust(BAProblem(start, free, p0, b, none, none, None))
     assert np.sqrt(np.mean(np.sum(info["board_residuals"] ** 2, axis=1))) < 1e-6
     np.testing.assert_allclose(out, cams, atol=1e-6 * np.maximum(1, np.abs(cams)).max())
     np.testing.assert_allclose(pf, poses, atol=1e-7)
@@ -168,7 +172,8 @@ def test_robust_loss_ignores_outliers():
     start[1:, 3:6] += 0.01
     res = {}
     for loss in ("huber", "linear"):
-        out, *_ = bundle_adjust(BAProblem(start, free, poses.copy(), b, np.zeros((0, 3)), np.zeros((0, 3)), None),
+        none = np.zeros((0, 3))
+        out, *_ = bundle_adjust(BAProblem(start, free, poses.copy(), b, none, none, None),
                                 loss=loss, f_scale=1.0)
         res[loss] = np.abs(out[:, 3:6] - cams[:, 3:6]).max()
     assert res["huber"] < 1e-3  # metres

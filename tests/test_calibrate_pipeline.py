@@ -36,7 +36,8 @@ def scene():
 def test_exact_recovery_without_noise(scene):
     rig, poses = scene
     det = synthetic_views(CHARUCO, rig, poses, noise_px=0.0)
-    floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=0.0, names=["floor"], min_visible=0.1)
+    floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=0.0, names=["floor"],
+                            min_visible=0.1)
     r = calibrate_views(det, CHARUCO, floor=floor)
     e = _errors(r.rig, rig)
     assert e["fx"] < 1e-6 and e["pp"] < 1e-3 and e["centre"] < 1e-5 and e["angle"] < 1e-5, e
@@ -106,7 +107,8 @@ def test_wand_alone_with_nominal_intrinsics(tmp_path, noise):
     K[:, 1, 1] *= 1.03
     nominal = CameraRig(rig.names, rig.sizes, K, rig.dist, np.zeros((4, 3)), np.zeros((4, 3)))
     write_calibration(tmp_path / "nominal.toml", nominal)
-    r = calibrate(None, None, wand=tmp_path / "wand.csv", wand_spacing=spacing, intrinsics=tmp_path / "nominal.toml")
+    r = calibrate(None, None, wand=tmp_path / "wand.csv", wand_spacing=spacing,
+                  intrinsics=tmp_path / "nominal.toml")
     assert r.report["initialised_from"] == "wand" and r.report["wand_frames"] > 200
     assert r.report["wand_rms_px"] < 1.2 * np.sqrt(2) * noise + 1e-4  # the CSV has 4 decimals
     # scale from the wand: the distances between camera centres (7-12 m here)

@@ -60,7 +60,8 @@ def test_real_photos_through_calibrate(shared_data, tmp_path):
     for p in sorted((folder / "cam01").glob("*.jpg"))[:5]:
         shutil.copy(p, tmp_path / "cam01" / p.name)
     (tmp_path / "cam01" / "cam01_05_int.jpg").write_bytes(b"\xff\xd8 truncated")
-    r = calibrate(tmp_path, "checkerboard:4x7:0.06", intrinsics_only=True, options=CalibrateOptions(workers=2))
+    r = calibrate(tmp_path, "checkerboard:4x7:0.06", intrinsics_only=True,
+                  options=CalibrateOptions(workers=2))
     c = r.report["cameras"][0]
     assert c["images"] == 5 and c["views_detected"] == 4
     assert c["skipped"] == {"unreadable": 1} and c["unreadable"] == ["cam01_05_int"]

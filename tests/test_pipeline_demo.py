@@ -23,12 +23,12 @@ def test_demo_small(tmp_path, capsys, monkeypatch):
     if missing:
         pytest.xfail("stage not available yet: " + "; ".join(missing))
     out = tmp_path / "demo"
-    small = {"duration": 0.5, "cameras": 5, "resolution": (800, 600), "calibration": False}
-    assert demo.run_demo(out, overrides=small) == 0
+    small = {"duration": 1.0, "cameras": 5, "resolution": (800, 600), "calibration": False}
+    assert demo.run_demo(out, overrides=small, report=False) == 0  # (the report has its own tests)
     text = capsys.readouterr().out
     assert "accuracy against the ground truth" in text and "joint position error, mean" in text
-    assert f"motion (BVH): {out / 'output' / 'motion.bvh'}" in text and "report (HTML)" in text
-    assert (out / "output" / "motion.bvh").is_file() and (out / "output" / "report.html").is_file()
+    assert f"motion (BVH): {out / 'output' / 'motion.bvh'}" in text and "report (HTML)" not in text
+    assert (out / "output" / "motion.bvh").is_file()
     assert main(["demo", str(out)]) == 1  # kept unless --force
     assert "already exists" in capsys.readouterr().err
 

@@ -62,3 +62,18 @@ def test_read_image_frames(scene, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(MocapError, match="no frames"):
         read_image_frames(tmp_path / "empty", rig.names)
+
+
+def test_points_from_images(tmp_path):
+    from mocap.reconstruct import reconstruct_points
+    from mocap.synth.capture import simulate_capture
+
+    rng = np.random.default_rng(5)
+    rig = make_rig([-1, -1, 0], [1, 1, 2], 5, resolution=(800, 600), seed=4)
+    X = rng.uniform([-0.8, -0.8, 0.2], [0.8, 0.8, 1.8], (2, 15, 3))
+    _, info = simulate_capture(rig, X, noise_px=0.0, ghost_rate=0.0, dropout=0.0)
+    write_ir_frames(tmp_path, rig, X, info["visible_mask"], seed=1)
+    pr = reconstruct_points(read_image_frames(tmp_path, rig.names), rig)
+    d = np.linalg.norm(X[pr.points.frame] - pr.points.xyz[:, None], axis=2).min(axis=1)
+    assert len(d) >= 0.9 * X.shape[0] * X.shape[1]
+    assert np.median(d) < 3e-4 and np.all(d < 0.01)  # (touching discs merge into biased blobs)

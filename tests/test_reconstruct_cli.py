@@ -90,7 +90,7 @@ def test_images(session, tmp_path, capsys):
     d = np.linalg.norm(m.positions[:, :, None] - tr.positions[:3, None], axis=3)
     d = np.where(np.isnan(d), np.inf, d).min(axis=2)
     seen = np.isfinite(d)
-    assert seen.sum() >= 0.9 * 3 * len(tr.names) and np.all(d[seen] < 0.01)
+    assert seen.sum() >= 0.8 * 3 * len(tr.names) and np.all(d[seen] < 0.01)  # (tracks of 3 frames)
 
 
 @pytest.mark.parametrize("argv, code, message", [

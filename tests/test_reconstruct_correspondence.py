@@ -136,3 +136,17 @@ def test_ghosts_alone_make_no_points(walk):
     assert len(r.frame) <= 0.001 * len(det)
     empty = correspond(rig, det.frame[:0], det.camera[:0], det.xy[:0], xn[:0], 0)
     assert len(empty.frame) == 0 and empty.views.shape == (0, rig.n_cameras)
+
+
+def test_blocks_of_frames_give_the_same_points(walk):
+    rig, X, det, info = walk
+    xn = undistort_detections(rig, det.camera, det.xy)
+    whole = correspond(rig, det.frame, det.camera, det.xy, xn, X.shape[0], chunk=10 ** 9)
+    blocks = correspond(rig, det.frame, det.camera, det.xy, xn, X.shape[0], chunk=3000)
+    assert abs(len(blocks.frame) - len(whole.frame)) <= 0.001 * len(whole.frame)
+    a = {tuple(v) for v in whole.views.tolist()}
+    b = {tuple(v) for v in blocks.views.tolist()}
+    assert len(a & b) >= 0.998 * len(a)
+    assert (np.diff(blocks.frame) >= 0).all()
+    pr, pc = np.nonzero(blocks.views >= 0)
+    np.testing.assert_array_equal(blocks.assignment[blocks.views[pr, pc]], pr)

@@ -167,3 +167,19 @@ def test_session_errors(unlabelled, tmp_path):
         f.write("\n[reconstruct]\nmin_camera = 3\n")
     with pytest.raises(FormatError, match=r"\[reconstruct\] min_camera: unknown setting"):
         reconstruct_session(s, calibration=s / "truth" / "calibration.toml")
+
+
+def test_session_options_are_checked(unlabelled, tmp_path):
+    s = tmp_path / "s"
+    shutil.copytree(unlabelled, s)
+    base = (s / "session.toml").read_text()
+    for line, message in (("min_cameras = \"three\"", "min_cameras: expected int"),
+                          ("min_cameras = 1", "min_cameras must be between 2"),
+                          ("outlier_px = true", "outlier_px: expected float")):
+        (s / "session.toml").write_text(base + f"\n[reconstruct]\n{line}\n")
+        with pytest.raises(MocapError, match=message):
+            reconstruct_session(s, calibration=s / "truth" / "calibration.toml")
+    (s / "session.toml").write_text(base + "\n[reconstruct]\nmin_cameras = 4\noutlier_px = 2\n")
+    res = reconstruct_session(s, calibration=s / "truth" / "calibration.toml")
+    assert res.report["options"]["min_cameras"] == 4 and res.report["options"]["outlier_px"] == 2
+    assert res.report["points"]["cameras_per_point"]["min"] >= 4

@@ -138,3 +138,9 @@ def test_labelled_points(rig):
     np.testing.assert_allclose(res.xyz, X[fr, lab], atol=1e-9)
     assert (np.diff(fr * M + lab) > 0).all()
     assert (V != len(frame) - 1).all()  # the ghost row is not a view
+    # a sparse (frame, label) table takes the sorting path: the same points
+    fr2, lab2, res2, V2 = triangulate_labelled(rig, frame, cam, label, xy, xn, F, 10 ** 6)
+    np.testing.assert_array_equal(fr2, fr)
+    np.testing.assert_array_equal(lab2, lab)
+    np.testing.assert_array_equal(V2, V)
+    np.testing.assert_allclose(res2.xyz, res.xyz, atol=1e-12)

@@ -36,7 +36,7 @@ def test_rerun_is_cached_and_one_setting_reruns_only_what_follows(tmp_path):
 
     _need()
     folder = tmp_path / "short"
-    run_case(Case("short", "walk", 0.5, (), cameras=6, resolution=(1024, 544)), folder)
+    run_case(Case("short", "walk", 1.0, (), cameras=6, resolution=(1024, 544), seed=4), folder)
     t0 = time.perf_counter()
     res = run_session(folder, progress=None)
     took = time.perf_counter() - t0

@@ -107,7 +107,7 @@ def test_initial_solution_on_plug_in_gait(name, duration):
     assert motion.rotations.shape == truth.rotations.shape and motion.frame_time == pytest.approx(1 / 120)
     assert np.allclose(np.linalg.norm(motion.rotations, axis=-1), 1.0)
     err, ang = _errors(motion, truth)
-    # Measured (3 sweeps): 1.7-1.9 mm mean; toes (no markers) and the chest the largest.
+    # Measured (2 sweeps): 1.7-1.9 mm mean; toes (no markers) and the chest the largest.
     assert err.mean() < 2.5e-3, err.mean(axis=0)
     assert np.median(err) < 2.0e-3
     direct = [SK.index(n) for n in DIRECT]
@@ -186,3 +186,30 @@ def test_rejects_a_y_up_skeleton():
     mk = marker_trajectories(truth, MS)
     with pytest.raises(ValueError, match="Z-up"):
         initial_motion(mk, change_up(truth, "y").skeleton, MS)
+
+
+@pytest.mark.parametrize("name", ["walk", "jumping-jacks"])
+def test_ten_percent_of_marker_frames_missing_in_runs(name):
+    truth = make_motion(name, duration=4.0)
+    mk = _noisy(truth, MS, seed=2)
+    rng = np.random.default_rng(3)
+    pos = np.array(mk.positions)
+    F, M = pos.shape[:2]
+    miss = np.zeros((F, M), bool)
+    while miss.mean() < 0.10:  # gaps of 5 to 40 frames on random markers
+        m, s, n = rng.integers(M), rng.integers(F), rng.integers(5, 40)
+        miss[s:s + n, m] = True
+    pos[miss] = np.nan
+    motion, flags = initial_motion_with_flags(Markers(mk.names, pos, mk.rate), SK, MS)
+    err, _ = _errors(motion, truth)
+    # Measured: 1.7 mm (walk) and 2.2 mm (jumping jacks) mean, against 1.6 and 1.9 without gaps.
+    assert err.mean() < 3e-3 and np.median(err) < 2.2e-3
+    own = [j for j in range(SK.n_joints) if "ToeBase" not in SK.names[j] and SK.names[j] in MS.joints]
+    hidden = np.stack([miss[:, [i for i, jn in enumerate(MS.joints) if jn == SK.names[j]]].all(axis=1)
+                       for j in own], axis=1)
+    # Flagged exactly where all of a segment's markers are hidden; the root also where fewer than three
+    # of its markers are seen (its pose then interpolated in time).
+    root = own.index(SK.index("Hips"))
+    assert np.array_equal(np.delete(flags[:, own], root, axis=1), np.delete(hidden, root, axis=1))
+    pelvis = [i for i, jn in enumerate(MS.joints) if jn == "Hips"]
+    assert np.array_equal(flags[:, SK.index("Hips")], (~miss[:, pelvis]).sum(axis=1) < 3)

@@ -110,7 +110,7 @@ def test_bone_lengths_after_calibration(rom_fit):
     check = [j for j, n in enumerate(SK.names) if SK.parents[j] >= 0 and n not in UNOBSERVED + SPLIT]
     assert np.abs(before - truth)[check].max() > 0.015  # the test starts far off
     err = np.abs(after - truth)
-    # Measured: at most 1 mm on these bones (scale seeds 1-4 and 7, noise seeds 0-2), most under 0.3 mm.
+    # Measured: at most 1.8 mm on these bones (scale seeds 1-4 and 7, noise seeds 0-2), most under 0.3 mm.
     assert err[check].max() < 3e-3, {SK.names[j]: round(1e3 * err[j], 2) for j in check}
     # The centres themselves, not only the lengths.
     off_err = np.linalg.norm(sk.offsets - SK.offsets, axis=1)
@@ -168,3 +168,25 @@ def test_units_static_and_errors():
         fit_subject(empty, bad, MS)
     with pytest.raises(ValueError, match="iterations"):
         fit_subject(markers, bad, MS, iterations=0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_bone_lengths_other_scalings(seed):
+    """Measured (noise seed 0): every observed bone within 1.1 mm, Spine / Spine1 within 1 mm."""
+    sk, _, _ = fit_subject(_noisy(make_motion("rom"), seed=seed), _scaled(seed), MS)
+    err = np.abs(np.linalg.norm(sk.offsets, axis=1) - np.linalg.norm(SK.offsets, axis=1))
+    check = [j for j, n in enumerate(SK.names) if SK.parents[j] >= 0 and n not in UNOBSERVED + SPLIT]
+    assert err[check].max() < 3e-3
+    assert err[[SK.index(n) for n in SPLIT]].max() < 6e-3
+
+
+@pytest.mark.slow
+def test_calibration_from_a_walk_calibrates_the_legs():
+    """A walk moves hips, knees and ankles but hardly the clavicles, wrists or spine: the leg bones are
+    calibrated from it (measured within 0.15 mm); the others are not the point of such a take (1-9 mm)."""
+    sk, _, report = fit_subject(_noisy(make_motion("walk"), seed=4), _scaled(5), MS)
+    legs = [SK.index(s + n) for s in ("Left", "Right") for n in ("UpLeg", "Leg", "Foot")]
+    err = np.abs(np.linalg.norm(sk.offsets, axis=1) - np.linalg.norm(SK.offsets, axis=1))
+    assert err[legs].max() < 3e-3
+    assert report["marker_rms_mm_after"] < 1.6

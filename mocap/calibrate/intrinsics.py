@@ -81,7 +81,7 @@ def calibrate_intrinsics(obj_points: list[np.ndarray], img_points: list[np.ndarr
                          model: str = "k1k2p1p2k3", outlier_factor: float = 3.0,
                          outlier_floor_px: float = 0.5,
                          max_rounds: int = 3, K0: np.ndarray | None = None, fix_aspect: bool = False,
-                         ) -> IntrinsicsFit:
+                         fix_principal_point: bool = False) -> IntrinsicsFit:
     """Intrinsics of one camera from its board views (obj (n, 3) metres, img (n, 2) px per view).
 
     A view whose RMS error exceeds ``max(outlier_factor * median, outlier_floor_px)`` is dropped and the
@@ -94,6 +94,8 @@ def calibrate_intrinsics(obj_points: list[np.ndarray], img_points: list[np.ndarr
         flags |= cv2.CALIB_USE_INTRINSIC_GUESS
     if fix_aspect:
         flags |= cv2.CALIB_FIX_ASPECT_RATIO
+    if fix_principal_point:
+        flags |= cv2.CALIB_FIX_PRINCIPAL_POINT
     obj = [np.ascontiguousarray(o, np.float32).reshape(-1, 1, 3) for o in obj_points]
     img = [np.ascontiguousarray(p, np.float32).reshape(-1, 1, 2) for p in img_points]
     used = np.ones(V, bool)

@@ -228,6 +228,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     views_used = [0] * C
     used_views: list[set] = [set() for _ in range(C)]
     fit_poses: dict = {}  # (camera, view): (rvec, tvec, rms) from calibrateCamera
+    coarse: list[str] = []
     refine = opt.refine_intrinsics
     if refine is None:
         refine = intrinsics is None or wand is not None
@@ -246,12 +247,19 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
                 used_views[i] = {v.name for v in det[n].views}
                 views_used[i] = len(used_views[i])
     else:
+        coarse_cams = []
         for i, n in enumerate(names):
             cv = det[n]
             if len(cv.views) < opt.min_views:
-                raise MocapError(f"camera {n}: only {len(cv.views)} usable board views of {cv.images} images "
-                                 f"(at least {opt.min_views} needed for its intrinsics); skipped: "
-                                 + (", ".join(f"{k} {len(v)}" for k, v in cv.skipped.items()) or "none"))
+                if wand is None or cv.size is None:
+                    raise MocapError(
+                        f"camera {n}: only {len(cv.views)} usable board views of {cv.images} images "
+                        f"(at least {opt.min_views} needed for its intrinsics); skipped: "
+                        + (", ".join(f"{k} {len(v)}" for k, v in cv.skipped.items()) or "none"))
+                # with a wand the adjustment refines the intrinsics: a coarse start is enough
+                coarse_cams.append(i)
+                sizes[i] = cv.size
+                continue
             fit = calibrate_intrinsics([P[v.ids] for v in cv.views], [v.xy for v in cv.views], cv.size,
                                        model=init_model, outlier_factor=opt.outlier_factor,
                                        outlier_floor_px=opt.outlier_floor_px)
@@ -264,6 +272,23 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
             if views_used[i] < opt.min_views:
                 raise MocapError(f"camera {n}: only {views_used[i]} board views left after dropping outliers "
                                  f"(at least {opt.min_views} needed)")
+        good = [i for i in range(C) if i not in coarse_cams]
+        ratio = float(np.median([K[i, 0, 0] / sizes[i, 0] for i in good])) if good else 0.8
+        for i in coarse_cams:
+            cv = det[names[i]]
+            w, h = sizes[i]
+            K0 = np.array([[ratio * w, 0, (w - 1) / 2], [0, ratio * w, (h - 1) / 2], [0, 0, 1]])
+            K[i], dist[i] = K0, 0.0
+            if cv.views:  # focal length and k1 only, the principal point at the centre
+                fit = calibrate_intrinsics([P[v.ids] for v in cv.views], [v.xy for v in cv.views], cv.size,
+                                           model="k1", K0=K0, fix_aspect=True, fix_principal_point=True,
+                                           max_rounds=0)
+                if np.isfinite(fit.rms) and fit.rms < 5.0 and 0.2 < fit.K[0, 0] / K0[0, 0] < 5:
+                    K[i], dist[i] = fit.K, fit.dist
+                    intr_rms[i] = fit.rms
+            views_used[i] = len(cv.views)
+            used_views[i] = {v.name for v in cv.views}
+        coarse = [names[i] for i in coarse_cams]
     timings["intrinsics"] = time.perf_counter() - t
 
     report_cams = []
@@ -338,7 +363,8 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     edges: dict = {}
     if view_T:
         T_cam, T_board, sym, edges, root = init_cameras(C, view_T, quality, syms)
-    if T_cam is None or any(T is None for T in T_cam):
+    # coarse intrinsics give poor board poses: start from the wand then
+    if T_cam is None or any(T is None for T in T_cam) or (coarse and wand_lab is not None):
         if wand_lab is not None:
             from mocap.calibrate.wand import init_from_wand
 
@@ -519,6 +545,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         "wand_frames": int(len(wand_frames)), "wand_ends_flipped": int(n_flipped),
         "initialised_from": init_by, "root_camera": names[root], "world_frame": world,
         "floor": FLOOR_VIEW in pose_index, "intrinsics_refined": refined,
+        "coarse_intrinsics": coarse,
         "bundle_adjustment": {k: info[k] for k in ("iterations", "evaluations", "cost", "status",
                                                    "parameters", "residuals")},
         "intrinsics_only": False, "timings": dict(timings),

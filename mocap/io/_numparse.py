@@ -19,13 +19,28 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["NumberSyntaxError", "parse_floats"]
+__all__ = ["NumberSyntaxError", "parse_floats", "quote_found"]
 
 _POW10_TABLE = np.concatenate(([0], 10 ** np.arange(19, dtype=np.int64)))  # index = rank + 1
 _POW10_F = 10.0 ** np.arange(23)
 _CHUNK = 1 << 20  # bytes per chunk: big enough for numpy's per-call overhead, small enough for the cache
 _THREADS = 2
 _EXACT_MANTISSA = 2**53
+
+
+_SURROGATE_ESC = re.compile(r"\\udc([89a-f][0-9a-f])")
+
+
+def quote_found(text: str | bytes | bytearray | memoryview, limit: int = 40) -> str:
+    """``text`` quoted for an error message: Python's repr escapes (control characters, quotes), bytes
+    that are not UTF-8 as ``\\xNN``, the replacement character escaped, at most ``limit`` characters
+    then ``...``. Valid non-ASCII text (``'Hüfte'``) is shown as it is."""
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        text = bytes(text[: 4 * limit + 4]).decode("utf-8", "surrogateescape")
+    cut = len(text) > limit
+    shown = repr(text[:limit]).replace("\ufffd", "\\ufffd")
+    shown = _SURROGATE_ESC.sub(lambda m: "\\x" + m.group(1), shown)
+    return shown + ("..." if cut else "")
 
 
 class NumberSyntaxError(ValueError):
@@ -35,8 +50,7 @@ class NumberSyntaxError(ValueError):
         self.offset = offset
         self.token = token
         self.reason = reason
-        shown = token[:40].decode("utf-8", "replace")
-        super().__init__(f"{reason}: {shown!r}")
+        super().__init__(f"{reason}: {quote_found(token)}")
 
 
 def parse_floats(data: bytes | bytearray | memoryview) -> np.ndarray:

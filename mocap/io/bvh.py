@@ -23,7 +23,7 @@ import numpy as np
 
 from mocap.errors import FormatError, MocapError
 from mocap.io._numformat import format_fixed, format_fixed_rows
-from mocap.io._numparse import NumberSyntaxError, parse_floats
+from mocap.io._numparse import NumberSyntaxError, parse_floats, quote_found
 from mocap.io.atomic import write_bytes_atomic
 from mocap.motion import Motion, change_units, change_up
 from mocap.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Skeleton, length_scale
@@ -72,14 +72,14 @@ def parse_bvh(data: bytes | str, *, name: str = "<bvh>", units: str = "cm", up: 
         if not data.strip():
             raise FormatError(name, "empty file, expected a BVH file starting with HIERARCHY")
         # Report an earlier problem of the hierarchy first (e.g. not a BVH file at all).
-        _parse_hierarchy(data.decode("utf-8", "replace"), name, units, up)
+        _parse_hierarchy(data.decode("utf-8", "surrogateescape"), name, units, up)
         raise FormatError(name, "no MOTION section, expected a line 'MOTION' after the hierarchy",
                           line=_count_lines(data) + 1)
     head = data[: m.start() + (1 if m.group(0)[:1] in (b"\n", b"\r") else 0)]
     try:
         text = head.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise FormatError(name, f"bytes that are not UTF-8 text ({head[e.start:e.start + 4]!r})",
+        raise FormatError(name, f"bytes that are not UTF-8 text ({quote_found(head[e.start:e.start + 4])})",
                           line=_count_lines(head[: e.start]) + 1) from None
     skeleton, channel_lines = _parse_hierarchy(text, name, units, up)
     motion_line = _count_lines(data[: m.end()]) + 1  # line number of 'MOTION'
@@ -111,7 +111,7 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                 continue
             if pending is not None:
                 if st != "{":
-                    fail(lineno, f"expected '{{' to open {pending[0]}, found {st[:40]!r}")
+                    fail(lineno, f"expected '{{' to open {pending[0]}, found {quote_found(st)}")
                 kind, label, parent, opened = pending
                 pending = None
                 if kind == "End Site":
@@ -120,7 +120,7 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                     stack.append(("end", len(end_parents) - 1, opened))
                 else:
                     if label in name_line:
-                        fail(opened, f"duplicate joint name {label!r} (first at line {name_line[label]})")
+                        fail(opened, f"duplicate joint name {quote_found(label)} (first at line {name_line[label]})")
                     name_line[label] = opened
                     names.append(label)
                     parents.append(parent)
@@ -133,7 +133,7 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
             kw = word.upper()
             if not seen_hierarchy:
                 if kw != "HIERARCHY" or rest:
-                    fail(lineno, f"expected HIERARCHY at the start of the file, found {st[:40]!r}")
+                    fail(lineno, f"expected HIERARCHY at the start of the file, found {quote_found(st)}")
                 seen_hierarchy = True
                 continue
             in_joint = bool(stack) and stack[-1][0] == "joint"
@@ -142,13 +142,13 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                 if not label:
                     fail(lineno, f"{word} without a joint name")
                 if kw == "ROOT" and stack:
-                    fail(lineno, f"ROOT {label!r} inside the block of another joint (missing '}}'?)")
+                    fail(lineno, f"ROOT {quote_found(label)} inside the block of another joint (missing '}}'?)")
                 if kw == "JOINT" and not in_joint:
-                    fail(lineno, f"JOINT {label!r} outside a ROOT or JOINT block")
-                pending = (f"{word} {label!r}", label, stack[-1][1] if kw == "JOINT" else -1, lineno)
+                    fail(lineno, f"JOINT {quote_found(label)} outside a ROOT or JOINT block")
+                pending = (f"{word} {quote_found(label)}", label, stack[-1][1] if kw == "JOINT" else -1, lineno)
             elif kw == "END":
                 if rest.strip().upper() != "SITE":
-                    fail(lineno, f"expected 'End Site', found {st[:40]!r}")
+                    fail(lineno, f"expected 'End Site', found {quote_found(st)}")
                 if not in_joint:
                     fail(lineno, "End Site outside a ROOT or JOINT block")
                 pending = ("End Site", None, stack[-1][1], lineno)
@@ -169,7 +169,7 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                     fail(lineno, "CHANNELS outside a ROOT or JOINT block")
                 toks = rest.split()
                 if not toks or not toks[0].isdigit():
-                    fail(lineno, f"CHANNELS needs a count, found {toks[0] if toks else 'nothing'!r}")
+                    fail(lineno, f"CHANNELS needs a count, found {quote_found(toks[0]) if toks else 'nothing'}")
                 count = int(toks[0])
                 listed = toks[1:]
                 if len(listed) != count:
@@ -178,7 +178,7 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                 for c in listed:
                     cc = _CHANNEL_CANON.get(c.upper())
                     if cc is None:
-                        fail(lineno, f"unknown channel {c!r}, expected one of "
+                        fail(lineno, f"unknown channel {quote_found(c)}, expected one of "
                                      f"{' '.join(POSITION_CHANNELS + ROTATION_CHANNELS)}")
                     if cc in canon:
                         fail(lineno, f"channel {cc} listed twice")
@@ -192,12 +192,12 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                     fail(lineno, "unbalanced '}' (no open block)")
                 kind, idx, opened = stack.pop()
                 if (offsets if kind == "joint" else end_offsets)[idx] is None:
-                    what = f"joint {names[idx]!r}" if kind == "joint" else "End Site"
+                    what = f"joint {quote_found(names[idx])}" if kind == "joint" else "End Site"
                     fail(opened, f"{what} has no OFFSET")
             elif st == "{":
                 fail(lineno, "unexpected '{' (expected ROOT, JOINT or End Site before it)")
             else:
-                fail(lineno, f"unknown keyword {word[:40]!r}, expected ROOT, JOINT, End Site, OFFSET, "
+                fail(lineno, f"unknown keyword {quote_found(word)}, expected ROOT, JOINT, End Site, OFFSET, "
                              "CHANNELS or '}'")
     if not seen_hierarchy:
         fail(1, "expected HIERARCHY at the start of the file")
@@ -205,7 +205,7 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
         fail(pending[3], f"{pending[0]} is not followed by '{{'")
     if stack:
         kind, idx, opened = stack[-1]
-        what = f"joint {names[idx]!r}" if kind == "joint" else "End Site"
+        what = f"joint {quote_found(names[idx])}" if kind == "joint" else "End Site"
         fail(opened, f"unbalanced braces: the block of {what} opened here is not closed before MOTION")
     if not names:
         fail(lineno, "no ROOT in the hierarchy")
@@ -218,9 +218,9 @@ def _number(tok: str, line: int, name: str, what: str) -> float:
     try:
         v = float(tok)
     except ValueError:
-        raise FormatError(name, f"{what}: expected a number, found {tok[:40]!r}", line=line) from None
+        raise FormatError(name, f"{what}: expected a number, found {quote_found(tok)}", line=line) from None
     if not np.isfinite(v):
-        raise FormatError(name, f"{what}: expected a finite number, found {tok[:40]!r}", line=line)
+        raise FormatError(name, f"{what}: expected a finite number, found {quote_found(tok)}", line=line)
     return v
 
 
@@ -239,18 +239,18 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
     except ValueError:
         n_frames = -1
     if n_frames < 0:
-        raise FormatError(name, f"Frames: expected a whole number >= 0, found {m.group(1)[:40]!r}", line=line)
+        raise FormatError(name, f"Frames: expected a whole number >= 0, found {quote_found(m.group(1))}", line=line)
     pos, line = skip_blank(m.end(), line + 1)
     m = _FRAME_TIME_RE.match(data, pos)
     if m is None:
         raise FormatError(name, "expected 'Frame Time: SECONDS' after 'Frames:'", line=line)
-    tok = m.group(1).decode("ascii", "replace")
+    tok = m.group(1).decode("utf-8", "surrogateescape")
     try:
         frame_time = float(tok)
     except ValueError:
         frame_time = float("nan")
     if not (np.isfinite(frame_time) and frame_time > 0):
-        raise FormatError(name, f"Frame Time: expected a positive number of seconds, found {tok[:40]!r}",
+        raise FormatError(name, f"Frame Time: expected a positive number of seconds, found {quote_found(tok)}",
                           line=line)
     body = memoryview(data)[m.end():]
     first_line = line + 1
@@ -260,7 +260,7 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
     try:
         values = parse_floats(body)
     except NumberSyntaxError as e:
-        raise FormatError(name, f"expected a number, found {e.token[:40].decode('utf-8', 'replace')!r}",
+        raise FormatError(name, f"expected a number, found {quote_found(e.token)}",
                           line=first_line + _count_lines(bytes(body[: e.offset]))) from None
     if values.size != expected:
         text = bytes(body)
@@ -346,9 +346,25 @@ def _channels_to_motion(values: np.ndarray, sk: Skeleton):
 
 def write_bvh(motion: Motion, path: str | os.PathLike, *, order: str | None = None, precision: int = 6,
               units: str = "cm", up: str = "y", overwrite: bool = True) -> Path:
-    """Write ``motion`` as BVH in ``units`` with ``up`` vertical, atomically (see `format_bvh`)."""
-    return write_bytes_atomic(path, format_bvh(motion, order=order, precision=precision, units=units, up=up),
-                              overwrite=overwrite)
+    """Write ``motion`` as BVH in ``units`` with ``up`` vertical, atomically (see `format_bvh`). A motion
+    that BVH cannot hold (a channel value of 1e15 or more) is a `MocapError` naming ``path``; nothing is
+    written then."""
+    try:
+        data = format_bvh(motion, order=order, precision=precision, units=units, up=up)
+    except _UnwritableError as e:
+        raise _WriteError(f"{path}: cannot write this motion as BVH: {e}") from None
+    return write_bytes_atomic(path, data, overwrite=overwrite)
+
+
+class _UnwritableError(ValueError):
+    """A motion value that fixed-point BVH text cannot hold."""
+
+
+class _WriteError(MocapError, ValueError):
+    """`write_bvh` on a motion BVH cannot hold: one line for the command line, a ValueError for callers."""
+
+
+_MAX_CHANNEL = 1e15  # fixed-point text: the formatter's bound, far beyond any real length or angle
 
 
 def format_bvh(motion: Motion, *, order: str | None = None, precision: int = 6, units: str = "cm",
@@ -371,6 +387,13 @@ def format_bvh(motion: Motion, *, order: str | None = None, precision: int = 6, 
     col_start = np.concatenate([[0], np.cumsum([len(c) for c in channels])])
     cols = np.concatenate([np.arange(col_start[j], col_start[j + 1]) for j in dfs]) if dfs else []
     values = values[:, cols]
+    bad = ~(np.abs(values) < _MAX_CHANNEL)
+    if bad.any():
+        f, c = (int(i[0]) for i in np.nonzero(bad))
+        j = int(np.searchsorted(np.cumsum([len(channels[k]) for k in dfs]), c, side="right"))
+        ch = channels[dfs[j]][c - int(sum(len(channels[k]) for k in dfs[:j]))]
+        raise _UnwritableError(f"{ch} of joint {quote_found(sk.names[dfs[j]])} at frame {f + 1} is "
+                               f"{values[f, c]:.6g} {units}, expected a finite value below {_MAX_CHANNEL:g}")
     header = _format_hierarchy(sk, channels, dfs, min(int(precision) + 4, 12))
     motion_head = f"MOTION\nFrames: {m.n_frames}\nFrame Time: {m.frame_time!r}\n"
     if values.shape[1] == 0:

@@ -45,7 +45,7 @@ from mocap.io.atomic import check_output_path
 from mocap.markerset import Markers
 
 __all__ = ["UNITS", "PROCESSORS", "C3DHeader", "parse_header", "read_c3d", "read_c3d_info", "write_c3d",
-           "transcode", "decode_points", "residual_scale"]
+           "transcode", "decode_points", "residual_scale", "parse_c3d_info"]
 
 UNITS = {"mm": 0.001, "cm": 0.01, "m": 1.0, "in": 0.0254}
 _UNIT_NAMES = {"mm": "mm", "millimeter": "mm", "millimeters": "mm", "millimetre": "mm", "millimetres": "mm",
@@ -416,11 +416,14 @@ def _read_file(path: Path) -> bytes:
 
 def read_c3d_info(path: str | os.PathLike, *, up: str = "z") -> tuple[Markers, dict]:
     """`read_c3d` and what the file stores: units, rate, processor, storage, scale, first frame, counts."""
+    path = Path(path)
+    return parse_c3d_info(_read_file(path), name=str(path), up=up)
+
+
+def parse_c3d_info(data: bytes, *, name: str = "<c3d>", up: str = "z") -> tuple[Markers, dict]:
+    """`read_c3d_info` of a C3D file's bytes (``name`` for the messages)."""
     if up not in ("y", "z"):
         raise ValueError(f"up axis must be 'y' or 'z', not {up!r}")
-    path = Path(path)
-    name = str(path)
-    data = _read_file(path)
     header = parse_header(data, name)
     _, params, _ = _walk_parameters(data, header, name)
     used = _first_number(_param(params, "POINT", "USED"))

@@ -40,11 +40,12 @@ class Case:
     extra: dict = field(default_factory=dict)
 
 
+# The default cases are 1 s (121 frames: one padded shape, so the solver compiles once per test process).
 CASES = {
-    "walk": Case("walk", "walk", 2.0, tuple(_RECON + _LABELS + _SOLVE)),
-    "jumping-jacks": Case("jumping-jacks", "jumping-jacks", 2.0, tuple(_RECON + _LABELS + _SOLVE), seed=1),
+    "walk": Case("walk", "walk", 1.0, tuple(_RECON + _LABELS + _SOLVE)),
+    "jumping-jacks": Case("jumping-jacks", "jumping-jacks", 1.0, tuple(_RECON + _LABELS + _SOLVE), seed=1),
     # range of motion: no labelling bar in the issue; extreme poses, so a looser one
-    "rom": Case("rom", "rom", 3.0, tuple(_RECON + [("label_accuracy", "min", 0.99)] + _SOLVE), seed=2),
+    "rom": Case("rom", "rom", 1.0, tuple(_RECON + [("label_accuracy", "min", 0.99)] + _SOLVE), seed=2),
 }
 SLOW_CASES = {
     "walk-full": Case("walk-full", "walk", 10.0, tuple(_CALIB + _RECON + _LABELS + _SOLVE), calibration=True),

@@ -191,7 +191,10 @@ def _residuals(motion, markerset, markers) -> str | None:
     plt = _plt()
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 3.4), gridspec_kw={"width_ratios": [3, 2]})
     t = np.arange(n) / markers.rate
-    with np.errstate(invalid="ignore"):
+    import warnings
+
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a marker never seen: an empty mean, NaN
         ax0.plot(t, np.sqrt(np.nanmean(d * d, axis=1)), lw=1, label="RMS")
         ax0.plot(t, np.nanmax(d, axis=1), lw=0.8, alpha=0.7, label="max")
         per = np.sqrt(np.nanmean(d * d, axis=0))

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocap.cameras import CameraRig
-from mocap.reconstruct.triangulation import _Cams, _linear, triangulate_dense
+from mocap.reconstruct.triangulation import _cams_for, _linear, triangulate_dense
 
 __all__ = ["CorrespondenceResult", "epipolar_pairs", "correspond"]
 
@@ -51,9 +51,9 @@ class CorrespondenceResult:
     stats: dict
 
 
-def _relative(rig: CameraRig, i: int, j: int):
+def _relative(rig: CameraRig, i: int, j: int, R_all=None):
     """Rotation and translation from camera i's frame to camera j's: X_j = R X_i + t; essential matrix."""
-    R_all = np.asarray(rig.R)
+    R_all = np.asarray(rig.R) if R_all is None else R_all
     R = R_all[j] @ R_all[i].T
     t = rig.tvec[j] - R @ rig.tvec[i]
     tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
@@ -78,30 +78,46 @@ def _homog(xn):
     return np.column_stack([xn, np.ones(xn.shape[0])])
 
 
-def epipolar_pairs(rig: CameraRig, i: int, j: int, frame_a, xn_a, frame_b, xn_b, tol_px: float):
+def _pair_geometry(rig: CameraRig, i: int, j: int, R_all=None) -> dict:
+    """Constants of the epipolar search of cameras (i, j): essential matrix, epipole, pencil basis."""
+    _, t, E = _relative(rig, i, j, R_all)
+    u, v = _pencil_basis(t)  # the epipole in camera j is t (camera i's centre seen from j)
+    return {"t": t, "E": E, "u": u, "v": v, "ut": np.cross(u, t), "vt": np.cross(v, t), "Eu": E.T @ u,
+            "Ev": E.T @ v, "fi": 0.5 * (rig.K[i, 0, 0] + rig.K[i, 1, 1]),
+            "fj": 0.5 * (rig.K[j, 0, 0] + rig.K[j, 1, 1])}
+
+
+def epipolar_pairs(rig: CameraRig, i: int, j: int, frame_a, xn_a, frame_b, xn_b, tol_px: float,
+                   geometry: dict | None = None):
     """Candidate pairs between blobs A of camera i and B of camera j (undistorted normalised ``xn_*``,
     ``frame_*`` each): (ia, ib) index arrays into A and B of the pairs in the same frame whose symmetric
-    epipolar distance is below ``tol_px`` pixels (in each camera's focal length)."""
-    _, t, E = _relative(rig, i, j)
-    u, v = _pencil_basis(t)  # the epipole in camera j is t (camera i's centre seen from j)
-    fi = 0.5 * (rig.K[i, 0, 0] + rig.K[i, 1, 1])
-    fj = 0.5 * (rig.K[j, 0, 0] + rig.K[j, 1, 1])
-    ha, hb = _homog(xn_a), _homog(xn_b)
-    la = _mm(ha, E.T)  # lines in camera j of the blobs of camera i
-    pa, qa = _mm(la, u[:, None])[:, 0], _mm(la, v[:, None])[:, 0]
+    epipolar distance is below ``tol_px`` pixels (in each camera's focal length). ``geometry``: the pair's
+    `_pair_geometry` (computed when not given)."""
+    g_ = geometry or _pair_geometry(rig, i, j)
+    E, u, v, fi, fj = g_["E"], g_["u"], g_["v"], g_["fi"], g_["fj"]
+    xa, ya, xb, yb = xn_a[:, 0], xn_a[:, 1], xn_b[:, 0], xn_b[:, 1]
+    # a's line E a in the pencil basis: (p, q) = (a . E^T u, a . E^T v); its angle and the angle's
+    # half-width from a's own tolerance, |d phi / d a| * tol
+    Eu, Ev = g_["Eu"], g_["Ev"]
+    pa = xa * Eu[0] + ya * Eu[1] + Eu[2]
+    qa = xa * Ev[0] + ya * Ev[1] + Ev[2]
     phi_a = np.arctan2(qa, pa) % np.pi
-    # angular half-width from a's own error: |d phi / d a| * tol
-    Eu, Ev = (E.T @ u)[:2], (E.T @ v)[:2]
-    g = (pa[:, None] * Ev - qa[:, None] * Eu) / np.maximum(pa * pa + qa * qa, 1e-300)[:, None]
-    da = np.linalg.norm(g, axis=1) * (tol_px / fi)
-    lb = np.cross(np.broadcast_to(t, hb.shape), hb)  # the line through the epipole and b
-    pb, qb = _mm(lb, u[:, None])[:, 0], _mm(lb, v[:, None])[:, 0]
+    n2 = np.maximum(pa * pa + qa * qa, 1e-300)
+    da = np.hypot(pa * Ev[0] - qa * Eu[0], pa * Ev[1] - qa * Eu[1]) / n2 * (tol_px / fi)
+    # b's line through the epipole, t x b: (p, q) = (b . (u x t), b . (v x t))
+    ut, vt = g_["ut"], g_["vt"]
+    pb = xb * ut[0] + yb * ut[1] + ut[2]
+    qb = xb * vt[0] + yb * vt[1] + vt[2]
     phi_b = np.arctan2(qb, pb) % np.pi
-    w = -np.sin(phi_b)[:, None] * u + np.cos(phi_b)[:, None] * v  # d line / d phi
-    line = np.cos(phi_b)[:, None] * u + np.sin(phi_b)[:, None] * v
-    db = (tol_px / fj) * np.hypot(line[:, 0], line[:, 1]) / np.maximum(np.abs(np.einsum("ki,ki->k", w, hb)),
-                                                                       1e-300)
-    cap = float(np.quantile(db, 0.99)) if db.size else 0.0
+    # distance of b from the line at angle phi + d: d * |w . b| / |line_xy|, w = d line / d phi
+    r = np.maximum(np.hypot(pb, qb), 1e-300)
+    c, s_ = pb / r, qb / r
+    ub = xb * u[0] + yb * u[1] + u[2]
+    vb = xb * v[0] + yb * v[1] + v[2]
+    lxy = np.hypot(c * u[0] + s_ * v[0], c * u[1] + s_ * v[1])
+    db = (tol_px / fj) * lxy / np.maximum(np.abs(c * vb - s_ * ub), 1e-300)
+    q = int(0.99 * (db.size - 1))
+    cap = float(np.partition(db, q)[q]) if db.size else 0.0  # the 99th percentile
     cap = min(cap, 0.25)
     wide = db > cap
     # narrow b's: sorted keys with copies shifted by -pi and +pi for the wrap-around of the angle
@@ -132,13 +148,13 @@ def epipolar_pairs(rig: CameraRig, i: int, j: int, frame_a, xn_a, frame_b, xn_b,
         ia2 = fa_sorted[np.arange(ib2.size) + s2]
         ia, ib = np.concatenate([ia, ia2]), np.concatenate([ib, ib2])
     # exact test: symmetric epipolar distance in pixels
-    l_j = la[ia]
+    l_j = _mm(_homog(xn_a), E.T)[ia]  # a's line in camera j (all a first: a gather beats a product)
     xb = xn_b[ib]
     d_j = np.abs(l_j[:, 0] * xb[:, 0] + l_j[:, 1] * xb[:, 1] + l_j[:, 2]) * fj / np.hypot(l_j[:, 0],
                                                                                       l_j[:, 1])
     ok = d_j < tol_px
     ia, ib = ia[ok], ib[ok]
-    l_i = _mm(hb[ib], E)
+    l_i = _mm(_homog(xn_b), E)[ib]
     xa = xn_a[ia]
     d_i = np.abs(l_i[:, 0] * xa[:, 0] + l_i[:, 1] * xa[:, 1] + l_i[:, 2]) * fi / np.hypot(l_i[:, 0],
                                                                                       l_i[:, 1])
@@ -178,17 +194,49 @@ def _project_norm(rig_R, rig_t, k, X):
     return xc[:, :2] / zs[:, None], z
 
 
+_CHUNK_DETECTIONS = 40_000  # detections per block of whole frames (the arrays then stay in the caches)
+
+
 def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar_px: float = 2.0,
                reprojection_px: float = 2.0, min_cameras: int = 3, max_residual_px: float = 1.5,
-               outlier_px: float = 1.0, iterations: int = 2, passes: int = 2) -> CorrespondenceResult:
+               outlier_px: float = 1.0, iterations: int = 1, passes: int = 2,
+               chunk: int = _CHUNK_DETECTIONS) -> CorrespondenceResult:
     """3D points from unlabelled detections (rows ``frame``, ``camera``, raw pixels ``xy``, undistorted
-    normalised ``xn``); see the module docstring. Thresholds in pixels. After the first pass, the
-    detections left unused are matched again (``passes`` in all): blobs freed by a rejected or split
-    hypothesis get a second chance."""
+    normalised ``xn``; sorted by frame); see the module docstring. Thresholds in pixels. After the first
+    pass, the detections left unused are matched again (``passes`` in all): blobs freed by a rejected or
+    split hypothesis get a second chance. Frames are independent, so the capture is processed in blocks of
+    whole frames holding about ``chunk`` detections each (memory traffic, not arithmetic, bounds numpy)."""
     frame = np.asarray(frame, np.int64)
     camera = np.asarray(camera, np.int64)
     xy = np.asarray(xy, np.float64)
     xn = np.asarray(xn, np.float64)
+    kw = dict(epipolar_px=epipolar_px, reprojection_px=reprojection_px, min_cameras=min_cameras,
+              max_residual_px=max_residual_px, outlier_px=outlier_px, iterations=iterations, passes=passes)
+    N = frame.shape[0]
+    if N and (np.diff(frame) < 0).any():
+        raise ValueError("detections must be sorted by frame")
+    if N <= chunk:
+        return _correspond_block(rig, frame, camera, xy, xn, **kw)
+    # block boundaries on frame changes near multiples of chunk rows
+    starts = np.searchsorted(frame, frame[np.arange(0, N, chunk)], "left")
+    bounds = np.unique(np.concatenate([starts, [N]]))
+    parts = [(_correspond_block(rig, frame[a:b], camera[a:b], xy[a:b], xn[a:b], **kw), a)
+             for a, b in zip(bounds[:-1], bounds[1:], strict=True)]  # a loop over blocks of frames
+    stats: dict = {}
+    for r, _ in parts:
+        for k, v in r.stats.items():
+            stats[k] = stats.get(k, 0) + v
+    V = np.concatenate([np.where(r.views >= 0, r.views + a, -1) for r, a in parts])
+    assignment = np.full(N, -1, np.int64)
+    pr, pc = np.nonzero(V >= 0)
+    assignment[V[pr, pc]] = pr
+    cat = lambda name: np.concatenate([getattr(r, name) for r, _ in parts])  # noqa: E731
+    return CorrespondenceResult(cat("frame"), cat("xyz"), cat("residual"), cat("n_cameras"), V, assignment,
+                                stats)
+
+
+def _correspond_block(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, reprojection_px, min_cameras,
+                      max_residual_px, outlier_px, iterations, passes) -> CorrespondenceResult:
     N = frame.shape[0]
     kw = dict(epipolar_px=epipolar_px, reprojection_px=reprojection_px, min_cameras=min_cameras,
               max_residual_px=max_residual_px, outlier_px=outlier_px, iterations=iterations)
@@ -221,11 +269,31 @@ def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar
                                 stats)
 
 
+_GEOMETRY_CACHE: dict = {}
+
+
+def _rig_geometry(rig: CameraRig) -> dict:
+    """Per rig (cached by identity, a few kept): rotations, centres and every pair's `_pair_geometry`."""
+    key = id(rig)
+    hit = _GEOMETRY_CACHE.get(key)
+    if hit is not None and hit["rig"] is rig:
+        return hit
+    R = np.asarray(rig.R)
+    C = rig.n_cameras
+    g = {"rig": rig, "R": R, "centers": np.asarray(rig.centers),
+         "pairs": {(i, j): _pair_geometry(rig, i, j, R) for i in range(C) for j in range(i + 1, C)}}
+    if len(_GEOMETRY_CACHE) > 4:
+        _GEOMETRY_CACHE.clear()
+    _GEOMETRY_CACHE[key] = g
+    return g
+
+
 def _all_pairs(rig, frame, camera, xn, epipolar_px, dirs=None):
     """Epipolar candidate pairs (a, b) of every camera pair (camera a < camera b); with ``dirs`` (N, 3) the
     world ray directions, also their midpoints (K, 3) and whether they lie in front of both cameras."""
     C = rig.n_cameras
-    centers = np.asarray(rig.centers)
+    geo = _rig_geometry(rig)
+    centers = geo["centers"]
     rows_of = [np.flatnonzero(camera == c) for c in range(C)]
     pair_a, pair_b = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     mids, fronts = [np.zeros((0, 3))], [np.zeros(0, bool)]
@@ -234,7 +302,8 @@ def _all_pairs(rig, frame, camera, xn, epipolar_px, dirs=None):
             A, B = rows_of[i], rows_of[j]
             if A.size == 0 or B.size == 0:
                 continue
-            ia, ib = epipolar_pairs(rig, i, j, frame[A], xn[A], frame[B], xn[B], epipolar_px)
+            ia, ib = epipolar_pairs(rig, i, j, frame[A], xn[A], frame[B], xn[B], epipolar_px,
+                                    geo["pairs"][(i, j)])
             pair_a.append(A[ia])
             pair_b.append(B[ib])
             if dirs is not None:
@@ -276,7 +345,7 @@ def _correspond_once(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, repr
     xy = np.asarray(xy, np.float64)
     xn = np.asarray(xn, np.float64)
     N, C = frame.shape[0], rig.n_cameras
-    R, tv = np.asarray(rig.R), np.asarray(rig.tvec)
+    R, tv = _rig_geometry(rig)["R"], np.asarray(rig.tvec)
     f = 0.5 * (rig.K[:, 0, 0] + rig.K[:, 1, 1])
     rows_of = [np.flatnonzero(camera == c) for c in range(C)]
     # world ray directions of every detection
@@ -405,7 +474,8 @@ def _split_conflicts(rig, tri, t_comp, members, cinv, camera, xn, xy, f, R, tv, 
         V3[np.arange(T), camera[tri[:, k]]] = tri[:, k]
     seen3 = V3 >= 0
     w3 = seen3.astype(np.float64)
-    X = _linear(_Cams(rig), np.where(seen3[..., None], xn[np.maximum(V3, 0)], 0.0), w3)  # to find the views
+    # the linear point only serves to find the other views
+    X = _linear(_cams_for(rig), np.where(seen3[..., None], xn[np.maximum(V3, 0)], 0.0), w3)
     # extend each triangle with the blobs of its component that it reprojects onto (the best per camera)
     order = np.argsort(cinv, kind="stable")
     mem_sorted = members[order]

@@ -62,7 +62,8 @@ class LabelOptions:
     tolerance, 2 without one; 10 times the share of frames breaking a bound); short_length: pieces
     shorter than this need exact evidence; eval_frames: at most this many frames
     of a trajectory are compared (evenly spread); swap_min_frames: consecutive inconsistent samples that
-    split a trajectory; max_nodes: search budget of the seed; max_gap: frames a label's prediction
+    split a trajectory; max_nodes: search budget of the seed; max_reseeds: further searches where long
+    unlabelled pieces remain; max_gap: frames a label's prediction
     reaches across a gap; pred_tol, pred_growth: tolerance of the neighbour prediction (metres, plus
     metres per frame of gap)."""
 
@@ -78,10 +79,11 @@ class LabelOptions:
     min_length: int = 3
     margin: float = 1.0
     short_length: int = 10
-    eval_frames: int = 120
+    eval_frames: int = 60
     swap_min_frames: int = 3
     max_nodes: int = 20_000
     max_gap: int = 240
+    max_reseeds: int = 20
     pred_tol: float = 0.03
     pred_growth: float = 0.0005
 
@@ -106,10 +108,18 @@ class _Seed:
         m = tpl.rest.shape[0]
         c = x.shape[1]
         d = np.linalg.norm(x[:, :, None] - x[:, None], axis=-1)  # (W, C, C)
-        with np.errstate(all="ignore"):
-            med = np.nanmedian(d, axis=0)
-            q = np.nanpercentile(d, [5, 95], axis=0)
-        ok = np.isfinite(med)
+        # Robust statistics over the window (NaN sorts last): median and 5th / 95th percentiles.
+        ds = np.sort(d, axis=0)
+        n = np.isfinite(d).sum(axis=0)
+        ok = n > 0
+        nm = np.maximum(n - 1, 0)
+
+        def pick(frac):
+            i = np.floor(frac * nm + 0.5).astype(np.int64)[None]
+            return np.take_along_axis(ds, i, axis=0)[0]
+
+        med = np.where(ok, pick(0.5), np.nan)
+        q = np.stack([np.where(ok, pick(0.05), np.nan), np.where(ok, pick(0.95), np.nan)])
         ex = tpl.exact[:, :, None, None]
         dev = np.abs(med[None, None] - tpl.lo[:, :, None, None])  # lo == hi for exact pairs
         spread = (q[1] - q[0])[None, None]
@@ -213,23 +223,14 @@ class _Seed:
             rec(i + 1, cost)
 
         rec(0, 0.0)
-        if k >= 2:  # one marker of the group seen: bounds only, as for a single marker
-            for i in range(k):
-                for f in range(self.c):
-                    cur = np.full(k, -1, dtype=np.int64)
-                    cur[i] = f
-                    out.append((cur, _MISS * (k - 1)))
         out.sort(key=lambda h: h[1])
         return out
 
     def solve(self) -> np.ndarray:
         tpl = self.tpl
         units = [g for g in tpl.groups]
-        grouped = np.zeros(self.m, dtype=bool)
-        for g in units:
-            grouped[g] = True
-        units += [np.array([a]) for a in np.flatnonzero(~grouped)]
         hyps = [self._hypotheses(u) for u in units]
+        self.floor = _MISS * max(0, sum(u.size for u in units) - self.c) + 0.5
         self.units, self.hyps = units, hyps
         # Units whose best hypothesis has a symmetric twin (the same trajectories in another order at
         # about the same cost, e.g. a rectangle of head markers turned half round) go after the others.
@@ -260,30 +261,110 @@ class _Seed:
             if inside.all():
                 idx = idx[:1]
             opts[v] = idx
-        self._dfs_units(asg, opts, 0.0)
-        if self.best is None:
-            return asg
-        return self._unique(self.best)
+        if units:
+            self._dfs_units(asg, opts, 0.0)
+        best = self._unique(self.best) if self.best is not None else asg
+        return self._singles(best)
+
+    def _singles(self, asg: np.ndarray) -> np.ndarray:
+        """The labels left (single markers, and markers of segments seen alone): a label goes to a
+        trajectory when each is the other's only fit with everything placed (distance bounds, and the
+        side of the trunk for limb markers), repeatedly."""
+        asg = asg.copy()
+        for _ in range(self.m):
+            free_l = np.flatnonzero(asg < 0)
+            used = np.zeros(self.c, dtype=bool)
+            used[asg[asg >= 0]] = True
+            free_f = np.flatnonzero(~used)
+            if not free_l.size or not free_f.size:
+                break
+            placed = np.flatnonzero(asg >= 0)
+            if placed.size:
+                feas = self.compat[free_l[:, None, None], placed[None, None, :], free_f[None, :, None],
+                                   asg[placed][None, None, :]].all(axis=2)
+            else:
+                feas = np.ones((free_l.size, free_f.size), dtype=bool)
+            side = self._side_of(asg)
+            if side is not None:
+                limb = ~self.tpl.upright[free_l] & (np.abs(self.tpl.rest[free_l, 0]) >= 0.1)
+                want = np.sign(self.tpl.rest[free_l, 0])
+                feas &= ~limb[:, None] | (np.sign(side[free_f])[None, :] == want[:, None])
+            one = (feas.sum(axis=1) == 1) & (feas.sum(axis=0)[np.argmax(feas, axis=1)] == 1)
+            if not one.any():
+                break
+            for i in np.flatnonzero(one):
+                asg[free_l[i]] = free_f[int(np.argmax(feas[i]))]
+        return asg
+
+    def _side_of(self, asg: np.ndarray):
+        """(C,) lateral coordinate of every candidate in the trunk's frame (rest axes), or None."""
+        idx = np.flatnonzero(self.tpl.upright & (asg >= 0))
+        if idx.size < 3:
+            return None
+        a, y = self.tpl.rest[idx], self.y[asg[idx]]
+        _, r = _kabsch_rms(a, y)
+        return ((self.y - y.mean(axis=0)) @ r + a.mean(axis=0))[:, 0]
 
     def _unique(self, asg: np.ndarray) -> np.ndarray:
-        """Drop a label resting on one trajectory alone (a single marker, or one marker of a segment)
-        when another unplaced label would fit that trajectory as well (e.g. one head marker: which one?)."""
+        """Drop labels the window does not determine: a segment's labels when the same trajectories in
+        another order fit as well (e.g. heel and toe with no ankle in view), and a label resting on one
+        trajectory alone when another unplaced label would fit it as well (one head marker: which?)."""
         out = asg.copy()
-        for u in self.units:
+        fixed_frag = self.fixed >= 0
+        for v, u in enumerate(self.units):
             placed_u = u[asg[u] >= 0]
-            if placed_u.size != 1 or (self.fixed >= 0).any() and self.fixed[asg[placed_u[0]]] >= 0:
+            if not placed_u.size or fixed_frag[asg[placed_u]].any():
                 continue
-            a = int(placed_u[0])
-            f = int(asg[a])
             others = np.flatnonzero(asg >= 0)
-            others = others[others != a]
-            free = np.flatnonzero(asg < 0)
-            if not free.size:
+            others = others[~np.isin(others, u)]
+            h_now = asg[u]
+            frags = set(h_now[h_now >= 0].tolist())
+            # another order of the same trajectories on this segment, consistent with the rest
+            hm = self.hmat[v]
+            same = np.array([set(h[h >= 0].tolist()) == frags and not np.array_equal(h, h_now) for h in hm],
+                            dtype=bool)
+            idx = np.flatnonzero(same)
+            if idx.size and others.size:
+                idx = self._filter(v, idx, others, asg[others])
+            cost_now = self.hcost[v][np.flatnonzero([np.array_equal(h, h_now) for h in hm])]
+            base = float(cost_now.min()) if cost_now.size else 0.0
+            idx = idx[self.hcost[v][idx] < base + 1.0] if idx.size else idx
+            trunk = bool(self.tpl.upright[u].any())
+            sides = self._side_errors(asg)
+            twin = False
+            for k in idx:
+                alt = asg.copy()
+                alt[u] = hm[k]
+                if (not trunk or self._trunk_ok(alt)) and self._side_errors(alt) <= sides:
+                    twin = True
+                    break
+            if twin:
+                out[u] = -1
                 continue
-            ok = self.compat[free[:, None], others[None, :], f, asg[others][None, :]].all(axis=1)
-            if ok.any():
-                out[a] = -1
+            if placed_u.size == 1:
+                a = int(placed_u[0])
+                f = int(asg[a])
+                free = np.flatnonzero(asg < 0)
+                if free.size:
+                    ok = (self.compat[free[:, None], others[None, :], f, asg[others][None, :]].all(axis=1)
+                          if others.size else np.ones(free.size, dtype=bool))
+                    if ok.any():
+                        out[a] = -1
         return out
+
+    def _side_errors(self, asg: np.ndarray) -> int:
+        """Limb markers on the wrong side of the trunk's plane of symmetry (left markers to the right):
+        distances cannot tell a mirror image, the trunk's orientation can."""
+        idx = np.flatnonzero(self.tpl.upright & (asg >= 0))
+        if idx.size < 3:
+            return 0
+        a, y = self.tpl.rest[idx], self.y[asg[idx]]
+        _, r = _kabsch_rms(a, y)
+        limb = np.flatnonzero(~self.tpl.upright & (asg >= 0) & (np.abs(self.tpl.rest[:, 0]) >= 0.1))
+        if not limb.size:
+            return 0
+        local = (self.y[asg[limb]] - y.mean(axis=0)) @ r + a.mean(axis=0)
+        return int((np.sign(local[:, 0]) != np.sign(self.tpl.rest[limb, 0])).sum())
 
     def _filter(self, v: int, idx: np.ndarray, unit: np.ndarray, h: np.ndarray) -> np.ndarray:
         """The hypotheses ``idx`` of unit ``v`` consistent with ``unit`` placed as ``h``."""
@@ -306,6 +387,7 @@ class _Seed:
         if self.nodes > self.opt.max_nodes or self.best_cost <= self.floor:
             return
         if not opts:
+            cost += _MISS * 0.5 * self._side_errors(asg)
             if cost < self.best_cost:
                 self.best_cost, self.best = cost, asg.copy()
             return
@@ -408,7 +490,9 @@ class _State:
         e_t = np.where(n_ex > 0, err / np.maximum(n_ex, 1), np.nan)
         e_med = np.full(m, np.nan)
         if has_ex.any():
-            e_med[has_ex] = np.nanmedian(e_t[:, has_ex], axis=0)
+            sub = np.sort(e_t[:, has_ex], axis=0)  # NaN last
+            k = (np.isfinite(sub).sum(axis=0) - 1) // 2
+            e_med[has_ex] = sub[k, np.arange(sub.shape[1])]
         # Bounds: share of frames where some labelled marker is out of reach (or too close).
         dd = np.where(seen, d, np.nan)[:, None, :]
         with np.errstate(invalid="ignore"):
@@ -426,10 +510,6 @@ class _State:
         c = (np.where(has_ex, (e_med / opt.tol_exact) ** 2, 2.0) + np.where(has_pr, 0.5 * pr ** 2, 2.0)
              + 10.0 * bad_frac)
         cost[ok] = c[ok]
-        # A long piece for a label not seen anywhere near, with no exact evidence: bounds alone.
-        if fr.size >= opt.seed_min_length:
-            alone = free & ~has_ex & ~has_pr & (bad_frac == 0) & ~ok
-            cost[alone] = 4.0
         return cost, has_ex | has_pr
 
     def _prediction(self, s: int, e: int, xs: np.ndarray, xe: np.ndarray, labels: np.ndarray) -> np.ndarray:
@@ -519,17 +599,21 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
-def _propagate(st: _State, order: list[int], counts: dict) -> None:
+def _propagate(st: _State, order: list[int], counts: dict, near: tuple[int, int] | None = None) -> None:
     """Label the pieces ``order`` (longest first), pass after pass while labels are added: a piece is
     evaluated again only once a piece near it in time has been labelled."""
     opt = st.opt
     for min_len in (opt.short_length, opt.min_length):  # long pieces settle first, then short ones
-        _passes(st, [p for p in order if st.pieces[p][3] < 0 and st.frames(p).size >= min_len], counts)
+        _passes(st, [p for p in order if st.pieces[p][3] < 0 and st.frames(p).size >= min_len], counts, near)
 
 
-def _passes(st: _State, pending: list[int], counts: dict) -> None:
+def _passes(st: _State, pending: list[int], counts: dict, near: tuple[int, int] | None = None) -> None:
     opt = st.opt
-    dirty = set(pending)
+    if near is None:
+        dirty = set(pending)
+    else:  # only the pieces near a window where labels were just added
+        lo, hi = near[0] - opt.max_gap, near[1] + opt.max_gap
+        dirty = {p for p in pending if st.pieces[p][1] <= hi and st.pieces[p][2] >= lo}
     for _pass in range(8):
         changed = []
         for p in pending:
@@ -560,6 +644,65 @@ def _passes(st: _State, pending: list[int], counts: dict) -> None:
             s, e = st.pieces[p][1], st.pieces[p][2]
             if ((s <= hi) & (e >= lo)).any():
                 dirty.add(p)
+
+
+def _reseed(st: _State, order: list[int], counts: dict) -> None:
+    """Where long unlabelled pieces remain (markers first seen after the seed, or left ambiguous), search
+    again over a window there, the labelled pieces keeping their labels, then propagate again."""
+    opt = st.opt
+    n_f = st.vis.shape[0]
+    tried: list[int] = []
+    idle = 0
+    for _round in range(opt.max_reseeds):
+        long_un = [p for p in range(len(st.pieces)) if st.pieces[p][3] < 0
+                   and st.frames(p).size >= opt.seed_min_length]
+        if not long_un:
+            return
+        count = np.zeros(n_f + 1, dtype=np.int64)
+        for p in long_un:
+            count[st.pieces[p][1]] += 1
+            count[st.pieces[p][2] + 1] -= 1
+        count = np.cumsum(count)[:n_f]
+        for t in tried:
+            count[max(0, t - opt.seed_frames):t + opt.seed_frames] = 0
+        t0 = int(np.argmax(count))
+        if count[t0] < 1:
+            return
+        tried.append(t0)
+        t1 = min(n_f, t0 + opt.seed_frames)
+        cands, fixed = [], []
+        for p, pc in enumerate(st.pieces):
+            if pc[2] < t0 or pc[1] >= t1:
+                continue
+            fr = st.frames(p)
+            inside = fr[(fr >= t0) & (fr < t1)]
+            if inside.size >= 0.8 * (t1 - t0) and (pc[3] >= 0 or fr.size >= opt.seed_min_length):
+                cands.append(p)
+                fixed.append(pc[3])
+        if len(cands) < 3:
+            continue
+        x = np.full((t1 - t0, len(cands), 3), np.nan)
+        for k, p in enumerate(cands):
+            fr = st.frames(p)
+            fr = fr[(fr >= t0) & (fr < t1)]
+            x[fr - t0, k] = st.x[fr, st.pieces[p][0]]
+        asg = _Seed(st.tpl, opt, x, np.array(fixed)).solve()
+        added = 0
+        for a in np.flatnonzero(asg >= 0):
+            p = cands[int(asg[a])]
+            if st.pieces[p][3] >= 0:
+                continue
+            if (st.owner[st.frames(p), a] >= 0).any():
+                continue
+            st.set_label(p, int(a), 0.5)
+            added += 1
+        if added:
+            _propagate(st, order, counts, near=(t0, t1))
+            idle = 0
+        else:
+            idle += 1
+            if idle >= 3:
+                return
 
 
 def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton, *,
@@ -599,6 +742,7 @@ def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton
                                                          st.pieces[p][1] if st.pieces[p][1] >= f_seed
                                                          else -st.pieces[p][2]))
     _propagate(st, order, counts)
+    _reseed(st, order, counts)
     # Swap repair: split pieces at runs of inconsistent samples and label the pieces again.
     for _round in range(3):
         err = _segment_errors(st)

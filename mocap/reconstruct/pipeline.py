@@ -103,7 +103,7 @@ def reconstruct_points(detections: Detections, rig: CameraRig, options: Reconstr
     triangulated per (frame, label); unlabelled ones go through correspondence first."""
     from mocap.reconstruct.correspondence import correspond
     from mocap.reconstruct.triangulation import (
-        _Cams,
+        _cams_for,
         reprojection_errors,
         triangulate_labelled,
         undistort_detections,
@@ -140,7 +140,7 @@ def reconstruct_points(detections: Detections, rig: CameraRig, options: Reconstr
         points = Points3D(r.frame, xyz, r.residual, r.n_cameras, n_frames)
     used = V >= 0
     Vi = np.maximum(V, 0)
-    error = np.where(used, reprojection_errors(_Cams(rig), xyz, det.xy[Vi]) if len(V) else
+    error = np.where(used, reprojection_errors(_cams_for(rig), xyz, det.xy[Vi]) if len(V) else
                      np.zeros(V.shape), np.nan)
     return PointsResult(points, V, error, _residual_m(rig, xyz, np.nan_to_num(error), used), stats)
 
@@ -282,13 +282,33 @@ def session_inputs(session_dir) -> dict:
             "options": doc.get("reconstruct", {}) or {}}
 
 
+def session_options(ins: dict) -> ReconstructOptions:
+    """`ReconstructOptions` from ``[reconstruct]`` of a session (``session_inputs``'s dict): unknown keys
+    and values of the wrong type are errors naming the key."""
+    import dataclasses
+
+    fields = {f.name: f for f in dataclasses.fields(ReconstructOptions)}
+    for k, v in ins["options"].items():
+        if k not in fields:
+            raise FormatError(str(ins["path"]), f"[reconstruct] {k}: unknown setting "
+                              f"(expected one of {', '.join(sorted(fields))})")
+        default = fields[k].default
+        ok = (isinstance(v, bool) if isinstance(default, bool) else
+              isinstance(v, int | float) and not isinstance(v, bool) if isinstance(default, float) else
+              isinstance(v, int) and not isinstance(v, bool))
+        if not ok:
+            raise FormatError(str(ins["path"]), f"[reconstruct] {k}: expected {type(default).__name__}, "
+                              f"found {v!r}")
+    opt = ReconstructOptions(**ins["options"])
+    opt.validate()
+    return opt
+
+
 def reconstruct_session(session_dir, calibration=None, options: ReconstructOptions | None = None
                         ) -> ReconstructionResult:
     """`reconstruct` with everything from the session folder: ``[capture] detections``, ``[session]
     fps``, the marker set and skeleton of ``[subject]`` (else ``[truth]``); ``calibration`` a path
     (default ``SESSION/output/calibration.toml``); ``options`` default from ``[reconstruct]``."""
-    import dataclasses
-
     from mocap.io.calibration_toml import read_calibration
     from mocap.io.detections import read_detections
 
@@ -299,12 +319,7 @@ def reconstruct_session(session_dir, calibration=None, options: ReconstructOptio
         raise MocapError(f"{calib}: calibration not found (run 'mocap calibrate' first or give one)")
     rig, _ = read_calibration(calib)
     if options is None:
-        fields = {f.name for f in dataclasses.fields(ReconstructOptions)}
-        unknown = [k for k in ins["options"] if k not in fields]
-        if unknown:
-            raise FormatError(str(ins["path"]), f"[reconstruct] {unknown[0]}: unknown setting "
-                              f"(expected one of {', '.join(sorted(fields))})")
-        options = ReconstructOptions(**ins["options"])
+        options = session_options(ins)
     det = read_detections(ins["detections"], camera_names=rig.names)
     markerset = skeleton = None
     if ins["markerset"] is not None:

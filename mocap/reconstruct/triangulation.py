@@ -130,6 +130,20 @@ class _Cams:
         return np.stack([K[:, 0, 0] * xd + K[:, 0, 1] * yd + K[:, 0, 2], K[:, 1, 1] * yd + K[:, 1, 2]], -1)
 
 
+_CAMS_CACHE: dict = {}
+
+
+def _cams_for(rig: CameraRig) -> _Cams:
+    """`_Cams` of ``rig``, cached by identity (a few kept): batches share it."""
+    hit = _CAMS_CACHE.get(id(rig))
+    if hit is not None and hit.rig is rig:
+        return hit
+    if len(_CAMS_CACHE) > 4:
+        _CAMS_CACHE.clear()
+    cams = _CAMS_CACHE[id(rig)] = _Cams(rig)
+    return cams
+
+
 def _linear(cams: _Cams, xn, w):
     """Linear least squares per point: x (R2 X + t2) = R0 X + t0, y (R2 X + t2) = R1 X + t1 over the
     cameras with weight ``w`` (P, C) (0: not seen)."""
@@ -170,8 +184,11 @@ def reprojection_errors(cams: _Cams, X, xy) -> np.ndarray:
     return np.where(zc > 1e-9, err, np.inf)
 
 
-def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 2, outlier_px: float = 2.0,
-                      min_cameras: int = 2, max_drops: int = 2) -> TriangulationResult:
+_CHUNK = 8192  # points per batch: the (P, C) temporaries then stay in the CPU caches
+
+
+def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1, outlier_px: float = 2.0,
+                      min_cameras: int = 2, max_drops: int = 2, chunk: int = _CHUNK) -> TriangulationResult:
     """Triangulate P points from their views in a dense layout: ``xn`` (P, C, 2) undistorted normalised
     coordinates (anything where not seen), ``seen`` (P, C) bool; ``xy`` (P, C, 2) raw pixels for the
     residuals (default: ``xn`` distorted again).
@@ -179,9 +196,18 @@ def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 2,
     Linear least squares, ``iterations`` Gauss-Newton steps; then, up to ``max_drops`` rounds, each point
     whose worst view is off by more than ``outlier_px`` pixels and that keeps at least ``min_cameras``
     cameras without it drops that view and is re-solved. Points with fewer than 2 cameras get NaN.
-    Returns a `TriangulationResult` whose ``used`` and ``error`` are (P, C)."""
-    cams = _Cams(rig)
+    Returns a `TriangulationResult` whose ``used`` and ``error`` are (P, C). Points are processed in
+    batches of ``chunk`` (the same results, faster: memory traffic, not arithmetic, bounds numpy here)."""
     seen = np.asarray(seen, bool)
+    P = seen.shape[0]
+    if P > chunk:
+        parts = [triangulate_dense(rig, xn[s:s + chunk], seen[s:s + chunk],
+                                   xy=None if xy is None else xy[s:s + chunk], iterations=iterations,
+                                   outlier_px=outlier_px, min_cameras=min_cameras, max_drops=max_drops,
+                                   chunk=chunk) for s in range(0, P, chunk)]  # a loop over batches
+        return TriangulationResult(*(np.concatenate([getattr(r, k) for r in parts])
+                                     for k in ("xyz", "residual", "n_cameras", "used", "error")))
+    cams = _cams_for(rig)
     xn = np.where(seen[..., None], np.asarray(xn, np.float64), 0.0)
     xy = cams.pixels(xn[..., 0], xn[..., 1]) if xy is None else np.asarray(xy, np.float64)
     min_cameras = max(2, int(min_cameras))
@@ -228,7 +254,7 @@ def to_dense(point, camera, values, n_points: int, n_cameras: int):
 
 
 def triangulate_labelled(rig: CameraRig, frame, camera, label, xy, xn, n_frames: int, n_labels: int, *,
-                         min_cameras: int = 2, outlier_px: float = 1.0, iterations: int = 2):
+                         min_cameras: int = 2, outlier_px: float = 1.0, iterations: int = 1):
     """Triangulate labelled detections: one point per (frame, label) seen by at least ``min_cameras``
     cameras (a second detection of a label in one camera and frame is ignored; label -1 is skipped).
 
@@ -236,13 +262,24 @@ def triangulate_labelled(rig: CameraRig, frame, camera, label, xy, xn, n_frames:
     points sorted by frame then label."""
     frame = np.asarray(frame, np.int64)
     label = np.asarray(label, np.int64)
+    camera = np.asarray(camera, np.int64)
+    C = rig.n_cameras
     rows = np.flatnonzero(label >= 0)
     key = frame[rows] * n_labels + label[rows]
-    uk, inv = np.unique(key, return_inverse=True)
-    V, seen = to_dense(inv, np.asarray(camera)[rows], rows, uk.size, rig.n_cameras)
-    ok = seen.sum(axis=1) >= max(2, min_cameras)
-    V, seen, uk = V[ok], seen[ok], uk[ok]
-    V = np.where(seen, V, -1)
+    if n_frames * n_labels <= 4 * max(rows.size, 1) + 1024:  # a dense (frame, label) table: no sorting
+        slot = key * C + camera[rows]
+        table = np.full(n_frames * n_labels * C, -1, np.int64)
+        table[slot[::-1]] = rows[::-1]  # the first row of a (frame, label, camera) wins
+        V = table.reshape(-1, C)
+        uk = np.flatnonzero((V >= 0).sum(axis=1) >= max(2, min_cameras))
+        V = V[uk]
+        seen = V >= 0
+    else:
+        uk, inv = np.unique(key, return_inverse=True)
+        V, seen = to_dense(inv, camera[rows], rows, uk.size, C)
+        ok = seen.sum(axis=1) >= max(2, min_cameras)
+        V, seen, uk = V[ok], seen[ok], uk[ok]
+        V = np.where(seen, V, -1)
     Vi = np.maximum(V, 0)
     res = triangulate_dense(rig, np.asarray(xn)[Vi], seen, xy=np.asarray(xy)[Vi], iterations=iterations,
                             outlier_px=outlier_px, min_cameras=min_cameras)

@@ -27,7 +27,7 @@ not converged, so a take costs what its typical frame needs, not what its slowes
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -525,7 +525,10 @@ class _Ref:
 def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: int):
     """(compiled function, compile seconds: 0 when it was compiled before in this process)."""
     hit = _compiled.cache_info().hits
-    fn, secs = _compiled(model.key, _Ref(model), opts, use_smooth, batch)
+    # Only the kernel's settings key the compiled function (not the iteration counts or chunk sizes).
+    kernel_opts = replace(opts, first_iterations=0, more_iterations=0, max_iterations=0, chunk=0,
+                          small_chunk=0)
+    fn, secs = _compiled(model.key, _Ref(model), kernel_opts, use_smooth, batch)
     return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
 
 

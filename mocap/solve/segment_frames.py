@@ -16,16 +16,25 @@ Method (everything batched over frames; the only Python loops are over joints an
    identity) by the rotation that best aligns (least squares, closed form) the vectors from the joint
    centre to its visible markers and to the joint centres of its children that have direct frames (e.g.
    the elbow for the upper arm, the chest joint for the lower spine): with one such vector that is the
-   minimal rotation pointing it right (the axial twist is kept from the parent); with none the segment
-   keeps its parent's orientation. Frames where a segment had no information at all take the local rotation
-   interpolated (slerp) from the nearest frames before and after that had some (held at the ends).
-3. **Sweeps.** A few block-coordinate-descent sweeps over the whole skeleton, top-down, on the total
-   weighted squared marker residual: the root's rotation and translation by a Kabsch fit of all visible
-   markers, every other joint's rotation about its centre by a closed-form fit of all visible markers of its
-   subtree. This settles chains of segments with fewer than three markers (thigh and shank around the knee,
-   the spine between pelvis and chest, the neck under the head). Each block fit carries a tiny proximal
-   term (1e-6 m^2) towards the current estimate, so directions no marker sees (the axial twist of a hand with
-   one marker, the split of a twist between neck and head) keep the top-down estimate.
+   minimal rotation pointing it right (the axial twist is kept from the parent). A joint without markers
+   above a single line of descent that ends in a segment with a direct frame (the lower spine under the
+   chest, the neck under the head) takes an equal share (1/L of the rotation vector, for L joints) of the
+   rotation from its parent to that segment; any other segment without information keeps its parent's
+   orientation. A segment with two markers whose parent has no direct frame (a foot
+   below the thigh and shank estimates) uses the vector between its two markers instead of the vectors
+   from its (less certain) joint centre. Frames where a segment had no information at all take the local
+   rotation interpolated (slerp) from the nearest frames before and after that had some (held at the
+   ends); a root without a fit likewise (its position linearly).
+3. **Sweeps** (``sweeps``, default 2). Block-coordinate-descent sweeps over the whole skeleton, top-down,
+   on the total weighted squared marker residual: the root's rotation and translation by a Kabsch fit of
+   all visible markers, every other joint's rotation about its centre from all visible markers of its
+   subtree (a Gauss-Newton step for ball joints, the exact closed-form angle for hinges). This settles
+   chains of segments with fewer than three markers (thigh and shank around the knee, the spine between
+   pelvis and chest, the neck under the head). Frames where a segment carrying markers had none visible
+   but its subtree had some (a thigh placed through the knee by the shank) get ``extra_sweeps`` (20) more,
+   on those frames only. Every block fit carries a tiny proximal term (1e-6 m^2) towards the current
+   estimate, so directions no marker sees (the axial twist of a hand with one marker, the split of a
+   twist between neck and head) keep the top-down estimate.
 
 Joints with one or two rotation channels (a hinge knee: ``Xrotation``; an elbow: ``Yrotation Xrotation``)
 are solved as such: one closed-form angle per channel axis (alternating for two), the axes being the BVH
@@ -235,6 +244,21 @@ def _cross_cov(a: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.matmul((a * w[..., None]).swapaxes(-1, -2), y)
 
 
+def _chain_to_direct(plan: _Plan, j: int, max_length: int = 4):
+    """(d, L) when joint j's markers all lie below a single line of descent that reaches a segment d with
+    a direct frame after L joints (j and d included), else None."""
+    k, length = j, 1
+    while length < max_length:
+        kids = [int(c) for c in plan.children[k] if plan.sub_markers[c].size]
+        if len(kids) != 1:
+            return None
+        k = kids[0]
+        length += 1
+        if plan.direct[k]:
+            return k, length
+    return None
+
+
 def _top_down(plan: _Plan, y: np.ndarray, w: np.ndarray):
     """Steps 1 and 2 of the module doc: world rotations (F, J, 3, 3) and positions (F, J, 3) (metres),
     and per joint the frames where it had information of its own (F, J) bool."""
@@ -261,23 +285,24 @@ def _top_down(plan: _Plan, y: np.ndarray, w: np.ndarray):
             continue
         # Vectors from the joint centre: own markers and the centres of children with direct frames.
         m = plan.own[j]
-        a_list = [np.broadcast_to(np.einsum("fij,kj->fki", r_par, plan.moff[m]), (F, m.size, 3))]
+        a_list = [plan.moff[m]]  # local vectors (K, 3), their targets (F, K, 3) and weights (F, K)
         y_list, w_list = [y[:, m]], [w[:, m]]
         if m.size == 2 and par >= 0 and not plan.direct[par]:
             # The joint centre comes down a chain of estimates (an ankle below a thigh and a shank): where
             # both markers are seen, use the vector between them, which does not depend on it (with the
             # prior, the minimal rotation from the parent's orientation that points it right).
             both = (w[:, m] > 0).all(axis=1)
-            a_list.append(np.einsum("fij,j->fi", r_par, plan.moff[m[1]] - plan.moff[m[0]])[:, None])
+            a_list.append((plan.moff[m[1]] - plan.moff[m[0]])[None])
             y_list.append((y[:, m[1]] - y[:, m[0]] + pivot)[:, None])
             w_list.append(np.where(both, w[:, m].sum(axis=1), 0.0)[:, None])
             w_list[0] = np.where(both[:, None], 0.0, w[:, m])
         for c in plan.children[j]:
             if c in direct_ok:
-                a_list.append(np.einsum("fij,j->fi", r_par, plan.offsets[c])[:, None])
+                a_list.append(plan.offsets[c][None])
                 y_list.append(direct_t[c][:, None])
                 w_list.append(direct_ok[c][:, None].astype(float))
-        a = np.concatenate(a_list, axis=1)
+        a_local = np.concatenate(a_list, axis=0)
+        a = np.einsum("fij,kj->fki", r_par, a_local)
         yy = np.concatenate(y_list, axis=1)
         ww = np.concatenate(w_list, axis=1)
         info = (ww > 0).any(axis=1)
@@ -296,11 +321,37 @@ def _top_down(plan: _Plan, y: np.ndarray, w: np.ndarray):
             pw[:, j] = _fill_vectors(t_fit, ok) if ok.any() else pivot
             informed[:, j] = ok
             continue
+        chain = _chain_to_direct(plan, j) if m.size == 0 and plan.axes[j] is None else None
         if info.any():
             S = _cross_cov(a, yy - pivot[:, None], ww)
             r_new = np.matmul(_solve_block(S, plan.axes[j], r_par, r_par), r_par)
+        elif chain is not None and chain[0] in direct_ok:
+            # A joint without markers above a chain ending in a segment with a direct frame (the lower
+            # spine under the chest, the neck under the head): an equal share of the rotation between the
+            # parent and that segment for each joint of the chain (the sweeps settle the rest).
+            from mocap.rotations import quat_from_rotvec, quat_to_rotvec
+
+            d, length = chain
+            rel = mat_to_quat(np.matmul(r_par.swapaxes(-1, -2), direct_r[d]))
+            share = quat_to_mat(quat_from_rotvec(quat_to_rotvec(rel) / length))
+            r_new = np.where(direct_ok[d][:, None, None], np.matmul(r_par, share), r_par)
+            info = direct_ok[d].copy()
         else:
             r_new = np.array(r_par)
+        npts = (ww > 0).sum(axis=1)
+        full = npts >= 2
+        if j in direct_ok:
+            full = full | direct_ok[j]
+        partial = (npts == 1) & ~full
+        if partial.any() and full.any():
+            # One vector fixes two of three rotations: rotate minimally from the local rotation interpolated
+            # in time between the frames around that were fully determined, not from the parent's.
+            filled = _fill_in_time(mat_to_quat(np.matmul(r_par.swapaxes(-1, -2), r_new)), full)
+            rp = r_par[partial]
+            prior = np.matmul(rp, quat_to_mat(filled[partial]))
+            Sp = _cross_cov(np.einsum("fij,kj->fki", prior, a_local), yy[partial] - pivot[partial, None],
+                            ww[partial])
+            r_new[partial] = np.matmul(_solve_block(Sp, plan.axes[j], rp, prior), prior)
         if j in direct_ok:
             target = direct_r[j]
             if plan.axes[j] is not None:  # project the direct frame onto the joint's channels
@@ -340,18 +391,20 @@ def _rodrigues(omega: np.ndarray) -> np.ndarray:
     return r
 
 
-def _gn_rotation(a: np.ndarray, yv: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """One Gauss-Newton step for the world rotation increment of a ball joint: vectors a, targets yv
-    (3, F, K) from the joint centre, weights w (F, K). Normal equations (sum w (|a|^2 I - a a^T) + prior I)
-    omega = sum w a x yv, solved per frame in closed form (3x3 symmetric); returns (3, 3, F)."""
-    wa = a * w
-    c = np.einsum("ifk,jfk->ijf", wa, a)
-    b = np.einsum("ifk,jfk->ijf", wa, yv)
+def _mv3(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Component-major (3, 3, F) matrices times (3, F) vectors -> (3, F)."""
+    return r[:, 0] * v[0] + r[:, 1] * v[1] + r[:, 2] * v[2]
+
+
+def _gn_step(c: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """One Gauss-Newton step for the world rotation increment of a ball joint from the moments of its
+    vectors a (from the joint centre) and targets y: c = sum w a a^T, b = sum w a y^T (3, 3, F). Normal
+    equations (sum w (|a|^2 I - a a^T) + prior I) omega = sum w a x y, solved per frame in closed form
+    (symmetric 3x3 by cofactors); returns the rotation (3, 3, F)."""
     g = np.stack([b[1, 2] - b[2, 1], b[2, 0] - b[0, 2], b[0, 1] - b[1, 0]])
     tr = c[0, 0] + c[1, 1] + c[2, 2] + PRIOR_WEIGHT
     m00, m11, m22 = tr - c[0, 0], tr - c[1, 1], tr - c[2, 2]
     m01, m02, m12 = -c[0, 1], -c[0, 2], -c[1, 2]
-    # Inverse of the symmetric 3x3 by cofactors.
     i00 = m11 * m22 - m12 * m12
     i01 = m02 * m12 - m01 * m22
     i02 = m01 * m12 - m02 * m11
@@ -402,39 +455,41 @@ def _sweeps(plan: _Plan, y: np.ndarray, w: np.ndarray, local: list, root_pos: di
             order = plan.sub_order[j]
             fixed = plan.axes[j] is not None and plan.axes[j].shape[0] == 0
             if order.size and not (fixed and not plan.translates[j]):
-                a = _rot_vecs(rj, sub[j])
-                yv = y_sub[j] - pivot[:, :, None]
+                # Moments in the joint's frame, rotated once: sum w a y^T = R (sum w L y^T - (sum w L) p^T)
+                # for a = R L (L: the subtree markers in the joint's frame), y relative to the centre p.
                 ws = w_sub[j]
+                wl = sub[j] * ws
+                sl = wl.sum(axis=2)  # (3, F)
+                bl = np.einsum("ifk,jfk->ijf", wl, y_sub[j]) - sl[:, None] * pivot[None]
+                sa = _mv3(rj, sl)  # sum w a
+                S = _mm(rj, bl)  # sum w a (y - p)^T
                 if par < 0 and plan.translates[j]:
                     wsum = ws.sum(axis=1)
                     wn = np.where(wsum > 0, wsum, 1.0)
-                    ca = np.einsum("fk,ifk->if", ws, a) / wn
-                    cy = np.einsum("fk,ifk->if", ws, yv) / wn
-                    S = np.einsum("ifk,jfk->fij", a - ca[:, :, None], (yv - cy[:, :, None]) * ws)
-                    S = S + PRIOR_WEIGHT * np.eye(3)
+                    ca = sa / wn
+                    cy = (np.einsum("fk,ifk->if", ws, y_sub[j]) - wsum * pivot) / wn
+                    S = S - wsum * ca[:, None] * cy[None] + PRIOR_WEIGHT * np.eye(3)[:, :, None]
                     if fixed:
-                        d = np.broadcast_to(np.eye(3), S.shape)
+                        d = np.broadcast_to(np.eye(3)[:, :, None], S.shape)
                     elif plan.axes[j] is None:
-                        d = best_rotation(S)
+                        d = np.ascontiguousarray(best_rotation(S.transpose(2, 0, 1)).transpose(1, 2, 0))
                     else:
-                        d = _fit_restricted(S, plan.axes[j], np.broadcast_to(np.eye(3), S.shape),
-                                            rj.transpose(2, 0, 1))
-                    d = np.ascontiguousarray(d.transpose(1, 2, 0))
+                        d = _fit_restricted_cm(S, plan.axes[j], eye, rj)
                     # x' = cy + d (x - ca) for every vector from the old root position.
-                    pivot = pivot + cy - np.einsum("ijf,jf->if", d, ca)
+                    pivot = pivot + cy - _mv3(d, ca)
                     root_pos[j] = np.ascontiguousarray(pivot)
                 elif plan.axes[j] is None:
-                    d = _gn_rotation(a, yv, ws)
+                    cl = np.einsum("ifk,jfk->ijf", wl, sub[j])
+                    d = _gn_step(_mm(_mm(rj, cl), rj.transpose(1, 0, 2)), S)
                 else:
-                    S = np.einsum("ifk,jfk->ijf", a * ws, yv) + PRIOR_WEIGHT * np.eye(3)[:, :, None]
-                    d = _fit_restricted_cm(S, plan.axes[j], r_par, rj)
+                    d = _fit_restricted_cm(S + PRIOR_WEIGHT * np.eye(3)[:, :, None], plan.axes[j], r_par, rj)
                 rj = _mm(d, rj)
                 local[j] = _mm(r_par.transpose(1, 0, 2), rj)
             world[j] = rj
             wpos[j] = pivot
 
 
-def segment_poses(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, sweeps: int = 3,
+def segment_poses(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, sweeps: int = 2,
                   extra_sweeps: int = 20):
     """Local rotations (F, J, 3, 3), root positions {root joint: (F, 3)} in metres, and flags (F, J) of
     the initial solution (see the module doc)."""
@@ -479,7 +534,7 @@ def segment_poses(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *,
 
 
 def initial_motion_with_flags(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *,
-                              sweeps: int = 3) -> tuple[Motion, np.ndarray]:
+                              sweeps: int = 2) -> tuple[Motion, np.ndarray]:
     """The initial solution as a Motion on ``skeleton`` (local rotations (F, J, 4) wxyz, continuous in
     time; root positions in the skeleton's units; frame time 1 / rate) and the (F, J) bool flags:
     True where the joint's rotation is estimated, not observed (see the module doc)."""

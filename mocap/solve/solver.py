@@ -39,7 +39,8 @@ class SolveOptions:
     max_iterations, chunk: see `mocap.solve.ik.IKOptions`.
     initial: "auto" (segment frames, else the rest pose), "segment-frames" or "rest".
     unit_check: raise when the take's marker distances and the marker set's differ by a factor of
-    ``unit_check`` or more (a file in mm read as cm, ...); 0 disables it.
+    ``unit_check`` or more, or the take's markers spread outside 0.4 to 1.8 times as far as on the
+    skeleton's rest pose (a file in mm read as cm, ...); 0 disables both checks.
     """
 
     robust_scale: float = 0.03
@@ -131,6 +132,32 @@ def _scale_ratio(obs: np.ndarray, markerset: MarkerSet) -> float | None:
                 if d.size:
                     ratios.append(np.median(d) / ref)
     return float(np.median(ratios)) if ratios else None
+
+
+def _spread_ratio(obs: np.ndarray, skeleton: Skeleton, markerset: MarkerSet) -> float | None:
+    """Median over frames of the visible markers' RMS distance to their centroid, over the same for the
+    marker set on the skeleton's rest pose: about 1 (0.6 to 1.2 as poses go) when the skeleton's units
+    agree with the markers', over 2 or under 0.1 when one of them is read in the wrong units (the marker
+    offsets, in metres, keep a too small skeleton's markers apart)."""
+    from mocap.rotations import quat_identity
+    from mocap.solve.ik import marker_positions
+
+    sk = skeleton
+    rest = marker_positions(sk, markerset.check(sk), markerset.offsets, quat_identity((1, sk.n_joints)),
+                            np.asarray(sk.offsets)[sk.position_joints][None])[0]
+    vis = np.isfinite(obs).all(axis=-1)
+    ok = vis.sum(axis=1) >= 3
+    if not ok.any():
+        return None
+    o = np.where(vis[..., None], obs, 0.0)[ok]
+    v = vis[ok].astype(float)
+    n = v.sum(axis=1, keepdims=True)
+    cen = o.sum(axis=1) / n
+    spread = np.sqrt((np.sum((o - cen[:, None]) ** 2, axis=-1) * v).sum(axis=1) / n[:, 0])
+    rc = (v @ rest) / n
+    rs = np.sqrt((np.sum((rest[None] - rc[:, None]) ** 2, axis=-1) * v).sum(axis=1) / n[:, 0])
+    good = rs > 0
+    return float(np.median(spread[good] / rs[good])) if good.any() else None
 
 
 def _project_to_channels(sk: Skeleton, q: np.ndarray) -> np.ndarray:
@@ -271,6 +298,11 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
         raise MocapError(f"the take's marker distances are {ratio:.3g} times the marker set's: the markers "
                          "and the skeleton / marker set are not in the same units (check the marker file's "
                          "units and --bvh-units)")
+    spread = _spread_ratio(obs, lib_sk, markerset)
+    if opts.unit_check and spread is not None and not (0.4 < spread < 1.8):
+        raise MocapError(f"the take's markers spread {spread:.3g} times as far as the marker set on the "
+                         "skeleton's rest pose: the skeleton and the markers are not in the same units "
+                         "(check --bvh-units and the marker file's units)")
     fit_report = None
     mset = markerset
     if fit_skeleton:
@@ -412,6 +444,7 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
         "joint_limits": limits is not None,
         "smoothing_window": int(opts.smooth_window),
         "scale_check_ratio": ratio,
+        "spread_check_ratio": spread,
         "ignored_markers": ignored,
         "absent_markers": absent,
         "visible_fraction": float(vis.mean()) if vis.size else 0.0,
