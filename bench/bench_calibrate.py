@@ -99,16 +99,22 @@ def main(argv=None) -> int:
     sizes = [(4, 40)] if args.quick else [(8, 100), (16, 500)]
     repeats = 1 if args.quick else args.repeats
     lines = ["| cameras | board views (detections) | tool | time (s) | fx error (%) | principal point (px) | "
-             "centres (mm) | orientations (deg) | RMS (px) |", "|---|---|---|---|---|---|---|---|---|"]
+             "centres (mm) | orientations (deg) | reported error (px) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for n_cams, n_views in sizes:
         spec, rig, det = scene(n_cams, n_views)
         n_det = sum(len(v.views) for v in det.values())
         res = {}
-        t = median_time(lambda: res.__setitem__("m", run_mocap(spec, det)), repeats)
+
+        def once(spec=spec, det=det, res=res):
+            res["m"] = run_mocap(spec, det)
+
+        t = median_time(once, repeats)
         r = res["m"]
         e = errors(r.rig.K, *_world_to_rig(r), rig)
-        lines.append(f"| {n_cams} | {n_views} ({n_det}) | mocap | {t:.1f} | {e['fx_pct']:.3f} | {e['pp_px']:.2f} | "
-                     f"{e['centre_mm']:.2f} | {e['angle_deg']:.3f} | {r.report['error_px']:.3f} |")
+        lines.append(f"| {n_cams} | {n_views} ({n_det}) | mocap | {t:.1f} | {e['fx_pct']:.3f} | "
+                     f"{e['pp_px']:.2f} | {e['centre_mm']:.2f} | {e['angle_deg']:.3f} | "
+                     f"{r.report['error_px']:.3f} |")
         print(lines[-1], flush=True)
         if not args.no_peer and (n_cams, n_views) != (16, 500):  # aniposelib takes many minutes at 16 x 500
             t0 = time.perf_counter()
@@ -120,16 +126,21 @@ def main(argv=None) -> int:
             print(lines[-1], flush=True)
     if args.quick:
         return 0
-    body = [f"`bench/bench_calibrate.py`: {machine()}; {versions('numpy', 'scipy', 'opencv-python', 'aniposelib')}.",
+    body = [f"`bench/bench_calibrate.py`: {machine()}; "
+            f"{versions('numpy', 'scipy', 'opencv-python', 'aniposelib')}.",
             "",
             f"Same detections for both tools: a `{BOARD}` checkerboard waved through a 4 x 4 x 2 m volume "
-            "(`board_wave_poses`) in front of a `make_rig` rig, every corner of complete views projected exactly "
-            "plus N(0, 0.1 px) noise per axis (the ideal reprojection RMS is then about 0.14 px). Errors are the "
-            "worst camera's, after the rigid transform that best aligns the estimated centres with the truth "
+            "(`board_wave_poses`) in front of a `make_rig` rig, every corner of complete views projected "
+            "exactly plus N(0, 0.1 px) noise per axis (the ideal reprojection RMS is then about 0.14 px). "
+            "Errors are the worst camera's, after the rigid transform that best aligns the estimated centres "
+            "with the truth "
             f"(neither has a floor here). mocap: median of {repeats} runs of `calibrate_views` (intrinsics, "
-            "spanning-tree start, Schur-complement bundle adjustment with intrinsics refined); aniposelib: one "
-            "run of `CameraGroup.calibrate_rows` (its fixed principal point, one focal length and k1 only, "
-            "finite-difference `least_squares`); not run at 16 x 500, where it takes many minutes.",
+            "spanning-tree start, Schur-complement bundle adjustment with intrinsics refined); aniposelib: "
+            "one run of `CameraGroup.calibrate_rows` (its fixed principal point, one focal length and k1 "
+            "only, "
+            "finite-difference `least_squares`); not run at 16 x 500, where it takes many minutes. Reported "
+            "error: mocap's RMS of all residuals; aniposelib's own figure (the mean error of the points it "
+            "keeps after dropping outliers), not the same measure.",
             ""] + lines
     write_section(Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md", "## Calibration", body)
     return 0

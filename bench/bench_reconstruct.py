@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import statistics
 import sys
 import time
@@ -128,6 +129,7 @@ def main() -> None:
     ap.add_argument("--peer-points", type=int, default=20000, help="points given to the Python-loop peer")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"))
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]
 
     t = time.perf_counter()
     rig, X, det, info, ms, sk = make_capture(args.duration, args.cameras, labelled=True)
@@ -233,7 +235,9 @@ def main() -> None:
         f"{len(det)} detections. "
         f"Medians of {args.repeats} runs.",
         "",
-        f"Machine: {machine()}. Versions: {versions('numpy', 'scipy', 'jax', 'aniposelib')}.",
+        f"Machine: {machine()}. Versions: {versions('numpy', 'scipy', 'jax', 'aniposelib')}. Load average "
+        f"(other processes on the machine) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end: "
+        "with a load above the core count, wall times grow and the process's CPU time is the better guide.",
         "",
         "Labelled triangulation (the same labelled detections; undistortion included; aniposelib's JAX "
         "compilation excluded; the Python-loop peer on a random subset). Wall times; the development "

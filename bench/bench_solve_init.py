@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     toes = after[[sk.index("LeftToeBase"), sk.index("RightToeBase")]].max()
     spine_sum = abs(np.linalg.norm(fitted.offsets[spine], axis=1).sum() * 1e3 - true_len[spine].sum())
     rows.append((f"subject calibration, rom {mk_rom.n_frames:,} frames ({report['frames']} used, "
-                 f"{report['iterations']} Gauss-Newton iterations)", f"{t:.2f} s ({cpu:.2f})", "",
+                 f"{report['iterations']} Levenberg-Marquardt iterations)", f"{t:.2f} s ({cpu:.2f})", "",
                  f"bone length error max {after[obs].max():.2f} mm (before {before[obs].max():.1f}), "
                  f"mean {after[obs].mean():.2f}; Spine + Spine1 {spine_sum:.2f} mm, split "
                  f"{after[spine].max():.1f} mm; toes (not observed) {toes:.1f} mm; "

@@ -156,7 +156,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reader", default="all", help="one of the readers, or 'all' (each for --minutes)")
     ap.add_argument("--minutes", type=float, default=10.0, help="per reader (default 10)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--crashes", default="fuzz-crashes", help="folder for failing inputs (default fuzz-crashes)")
+    ap.add_argument("--crashes", default="fuzz-crashes", help="folder for failing inputs")
     ap.add_argument("--json", help="also append the result lines (JSON) to this file")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--deadline", type=float, help=argparse.SUPPRESS)

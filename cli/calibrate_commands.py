@@ -85,6 +85,12 @@ def run_calibrate(args) -> int:
     if args.workers is not None:
         kw["workers"] = args.workers
     if session:
+        given = [f for f, v in (("--board", args.board), ("--floor", args.floor), ("--wand", args.wand),
+                                ("--wand-spacing", args.wand_spacing), ("--intrinsics", args.intrinsics),
+                                ("--intrinsics-only", args.intrinsics_only)) if v]
+        if given:
+            raise UsageError(f"mocap calibrate: {src} is a session: its inputs come from session.toml's "
+                             f"[calibration] table, not from {', '.join(given)}")
         out = Path(args.output) if args.output else src / "output" / "calibration.toml"
         if not args.output:
             out.parent.mkdir(exist_ok=True)

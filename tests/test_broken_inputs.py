@@ -183,7 +183,7 @@ def test_reader(case, corpus, tmp_path):
         assert "\n" not in msg and len(msg) < 600, msg
         assert str(path) in msg or path.parent.name in msg, msg
     else:
-        assert case.expect in ("ok", "any"), f"{case.fmt}/{case.name} ({case.what}) was accepted: {result!r:.300}"
+        assert case.expect in ("ok", "any"), f"{case.fmt}/{case.name} ({case.what}) accepted: {result!r:.300}"
     assert time.perf_counter() - t < MAX_SECONDS
     assert _snapshot(path) == before
 
@@ -337,3 +337,67 @@ def test_junk_is_escaped_in_messages(corpus, capsys):
 
 def test_resource_module_available():
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss > 0
+
+
+# ------------------------------------------------------------------------------- the stage commands
+
+def _stage_commands(case, path: Path, out_dir: Path, valid: Path):
+    """(argv, output) of the stage commands that read this format (the other inputs valid)."""
+    v = {f: valid / f"valid_{f}{mb.EXTENSIONS[f]}" for f in mb.EXTENSIONS if f != "session"}
+    trc_out, bvh_out = out_dir / "out.trc", out_dir / "out.bvh"
+    f = case.fmt
+    if f in ("detections", "npz"):
+        return [(["reconstruct", path, "--calibration", v["calibration"], "--fps", "120", "-o", trc_out],
+                 trc_out)]
+    if f == "calibration":
+        return [(["reconstruct", v["detections"], "--calibration", path, "--fps", "120", "-o", trc_out],
+                 trc_out)]
+    if f == "markerset":
+        return [(["solve", v["trc"], "--skeleton", v["bvh"], "--markerset", path, "-o", bvh_out], bvh_out)]
+    if f in ("trc", "c3d"):
+        return [(["solve", path, "--skeleton", v["bvh"], "--markerset", v["markerset"], "-o", bvh_out],
+                 bvh_out)]
+    if f == "bvh":
+        return [(["solve", v["trc"], "--skeleton", path, "--markerset", v["markerset"], "-o", bvh_out],
+                 bvh_out)]
+    if f == "session":
+        return [(["run", path.parent], None), (["reconstruct", path.parent, "-o", trc_out], trc_out),
+                (["calibrate", path.parent, "-o", out_dir / "cal.toml"], out_dir / "cal.toml")]
+    if f == "image":
+        return [(["reconstruct", "--images", path.parent.parent, "--calibration", v["calibration"], "--fps",
+                  "120", "-o", trc_out], trc_out)]
+    return []
+
+
+# Every error case of the inputs the stages read, and a sample of the BVH / marker file cases (the
+# commands above cover those in full).
+_STAGE_CASES = [c for c in CASES if c.expect == "error" and (
+    c.fmt in ("detections", "npz", "calibration", "markerset", "session", "image")
+    or (c.fmt in ("bvh", "trc", "c3d") and CASES.index(c) % 4 == 0))]
+STAGE_KNOWN_BUGS = {
+    ("session", "table_value"): "mocap/reconstruct/pipeline.py session_inputs: 'capture = 3' (a value, not a "
+                                "table) raises AttributeError ('int' object has no attribute 'get')",
+}
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, id=f"{c.fmt}/{c.name}", marks=[pytest.mark.xfail(
+    reason=(KNOWN_BUGS | STAGE_KNOWN_BUGS)[(c.fmt, c.name)], strict=False)] if (c.fmt, c.name) in
+    (KNOWN_BUGS | STAGE_KNOWN_BUGS) else []) for c in _STAGE_CASES])
+def test_stage_commands(case, corpus, tmp_path, capsys):
+    """mocap reconstruct / solve / run / calibrate with one broken input: exit 1 or 2, one line naming
+    the file, nothing written, the input untouched."""
+    paths, valid = corpus
+    path = paths[(case.fmt, case.name)]
+    if case.fmt == "image":
+        path = _image_folder(path, tmp_path)
+    before = _snapshot(path)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    listing = _listing(path.parent)
+    for argv, output in _stage_commands(case, path, out_dir, valid):
+        rc, out, err, dt = _run(argv, capsys)
+        _check_failure(rc, err, dt, path, argv, output)
+        assert _listing(out_dir) == set(), (argv, _listing(out_dir))
+        assert _snapshot(path) == before, argv
+        if case.fmt == "session":
+            assert _listing(path.parent) == listing, argv  # no output/ folder made in the session

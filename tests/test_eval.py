@@ -10,7 +10,7 @@ import pytest
 
 from cli.main import main
 from mocap.cameras import CameraRig
-from mocap.io.bvh import read_bvh
+from mocap.io.bvh import read_bvh, write_bvh
 from mocap.io.calibration_toml import read_calibration, write_calibration
 from mocap.io.markerset_toml import read_markerset
 from mocap.io.trc import read_trc, write_trc
@@ -256,3 +256,33 @@ def test_evaluate_partial_output_and_errors(session, tmp_path, capsys):
     assert "no such output folder" in capsys.readouterr().err
     assert main(["eval", str(out), "--truth", str(tmp_path)]) == 1
     assert "no truth files" in capsys.readouterr().err
+
+
+def test_outputs_in_another_world_frame_are_also_judged_aligned(session, tmp_path, truth):
+    """Calibration, markers and motion all in a world turned 5 degrees and moved 12 cm (a floor frame
+    found wrong): the raw numbers say so, the aligned ones show the reconstruction and solve are exact."""
+    from mocap.motion import Motion
+
+    rig, tm, m = truth["rig"], truth["markers"], truth["motion"]
+    Q = quat_to_matrix(quat_from_axis_angle([0, 0, 1], 5.0, degrees=True))
+    t = np.array([0.1, -0.05, 0.07])
+    R_est = rig.R @ Q
+    C_est = (rig.centers - t) @ Q
+    out = tmp_path / "output"
+    out.mkdir()
+    write_calibration(out / "calibration.toml", _rig(rig, R_est, -np.einsum("cij,cj->ci", R_est, C_est)),
+                      {"units": "m", "up": "z"})
+    write_trc(out / "markers.trc", _markers_like(tm, (np.array(tm.positions) - t) @ Q))
+    sk = m.skeleton
+    assert list(sk.position_joints) == [0] and list(sk.roots) == [0]
+    rot = np.array(m.rotations)
+    rot[:, 0] = quat_mul(quat_from_matrix(Q.T), rot[:, 0])
+    pos = np.array(m.positions)
+    pos[:, 0] = (pos[:, 0] - t) @ Q
+    write_bvh(Motion(sk, rot, pos, m.frame_time), out / "motion.bvh")
+    s = ev.evaluate(out, session)["summary"]
+    assert s["centre_mm_max"] > 50 and s["completeness"] < 0.5 and s["joint_position_mm"] > 50
+    assert s["aligned_centre_mm_max"] < 1e-6
+    assert s["aligned_marker_rmse_mm"] < 1e-4 and s["aligned_completeness"] == 1.0
+    assert s["aligned_label_accuracy"] == 1.0 and s["aligned_ghost_fraction"] == 0.0
+    assert s["aligned_joint_position_mm"] < 1e-3 and s["aligned_joint_angle_rmse_deg"] < 1e-3

@@ -200,7 +200,7 @@ def test_progress_lines_when_not_a_terminal(tmp_path, capsys):
     root = _session(tmp_path)
     run_session(root, stages=_fake_stages([]), progress="auto")
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 3 and err[0].startswith("[1/3] a: done in") and "chars 2" in err[0]
+    assert len(err) == 3 and err[0].startswith("[1/3] a ... done in") and "chars 2" in err[0]
     run_session(root, stages=_fake_stages([]), progress="auto")
     assert capsys.readouterr().err.splitlines() == ["[1/3] a: up to date", "[2/3] b: up to date",
                                                    "[3/3] c: up to date"]

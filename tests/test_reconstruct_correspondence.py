@@ -95,7 +95,9 @@ def test_walk_points_against_truth(walk):
     pr, pc = np.nonzero(V >= 0)
     np.testing.assert_array_equal(r.assignment[V[pr, pc]], pr)
     assert (det.camera[V[pr, pc]] == pc).all() and (det.frame[V[pr, pc]] == r.frame[pr]).all()
-    assert (r.n_cameras >= 3).all() and (np.diff(r.frame) >= 0).all()
+    two = r.n_cameras == 2  # 2-camera points only where they bridge a one-frame hole of a 3-camera point
+    assert (r.n_cameras[~two] >= 3).all() and two.sum() == r.stats["two_camera_points"] < 0.01 * two.size
+    assert (np.diff(r.frame) >= 0).all()
     assert (r.residual <= 1.5).all()
     # ghost detections are not used
     assert (r.assignment[info["marker"] < 0] < 0).mean() > 0.99
@@ -150,3 +152,41 @@ def test_blocks_of_frames_give_the_same_points(walk):
     assert (np.diff(blocks.frame) >= 0).all()
     pr, pc = np.nonzero(blocks.views >= 0)
     np.testing.assert_array_equal(blocks.assignment[blocks.views[pr, pc]], pr)
+
+
+def test_two_camera_points_bridge_holes(walk):
+    rig, X, det, info = walk
+    xn = undistort_detections(rig, det.camera, det.xy)
+    r = correspond(rig, det.frame, det.camera, det.xy, xn, X.shape[0])
+    off = correspond(rig, det.frame, det.camera, det.xy, xn, X.shape[0], two_camera_gate=0.0)
+    assert (off.n_cameras >= 3).all() and "two_camera_points" not in off.stats
+    two = r.n_cameras == 2
+    assert two.any()
+    d = np.linalg.norm(X[r.frame[two]] - r.xyz[two][:, None], axis=2).min(axis=1)
+    assert np.all(d < 0.01)  # each one a real marker
+    assert evaluate(r, X, det, info)[1] > evaluate(off, X, det, info)[1]
+
+
+def jumping_capture(duration, seed=0):
+    motion = make_motion("jumping-jacks", duration=duration)
+    X = marker_positions(motion, load_markerset())
+    wq, wp = motion.forward_kinematics()
+    ends = end_site_positions(motion.skeleton, wq, wp)
+    pts = np.concatenate([X.reshape(-1, 3), wp.reshape(-1, 3)])
+    vmin, vmax = pts.min(0), pts.max(0)
+    vmin[2] = min(vmin[2], 0.0)
+    rig = make_rig(vmin, vmax, 8, seed=seed)
+    det, info = simulate_capture(rig, X, body_capsules(motion.skeleton, wp, ends), seed=seed)
+    return rig, X, det, info
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("motion", ["walk", "jumping-jacks"])
+def test_bars_on_longer_takes(motion):
+    rig, X, det, info = walk_capture(10.0) if motion == "walk" else jumping_capture(8.0)
+    xn = undistort_detections(rig, det.camera, det.xy)
+    r = correspond(rig, det.frame, det.camera, det.xy, xn, X.shape[0])
+    rec3, rec2, ghosts, rms = evaluate(r, X, det, info)
+    assert rec2 >= 0.995 and rec3 >= 0.997
+    assert ghosts < 0.001
+    assert rms < 1.2e-3  # the noise's Cramer-Rao level (0.9 mm on walk); the 0.5 mm is below it

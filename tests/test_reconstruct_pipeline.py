@@ -179,7 +179,8 @@ def test_session_options_are_checked(unlabelled, tmp_path):
         (s / "session.toml").write_text(base + f"\n[reconstruct]\n{line}\n")
         with pytest.raises(MocapError, match=message):
             reconstruct_session(s, calibration=s / "truth" / "calibration.toml")
-    (s / "session.toml").write_text(base + "\n[reconstruct]\nmin_cameras = 4\noutlier_px = 2\n")
+    (s / "session.toml").write_text(base + "\n[reconstruct]\nmin_cameras = 4\noutlier_px = 2\n"
+                                    "two_camera_gate = 0\n")
     res = reconstruct_session(s, calibration=s / "truth" / "calibration.toml")
     assert res.report["options"]["min_cameras"] == 4 and res.report["options"]["outlier_px"] == 2
     assert res.report["points"]["cameras_per_point"]["min"] >= 4

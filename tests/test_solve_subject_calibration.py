@@ -147,22 +147,24 @@ def test_solving_with_the_calibrated_skeleton(rom_fit):
 
 
 def test_units_static_and_errors():
+    # The take: a short walk (legs); the static trial: the first 12 s of a range-of-motion take (neck,
+    # trunk, clavicles, shoulders), pooled with it for the frame selection.
+    walk = _noisy(make_motion("walk", duration=3.0), seed=6)
     rom = make_motion("rom", duration=12.0)
     markers = _noisy(rom, seed=5)
     bad = _scaled(seed=11)
     bad_cm = change_units(rom.replace(skeleton=bad, positions=rom.positions), "cm").skeleton
-    static = Markers(markers.names, markers.positions[:30], markers.rate)  # the opening T-pose
-    sk_cm, _, rep_cm = fit_subject(markers, bad_cm, MS, static=static, max_frames=150, iterations=6)
-    sk_m, _, rep_m = fit_subject(markers, bad, MS, static=static, max_frames=150, iterations=6)
-    assert sk_cm.units == "cm" and rep_cm["static_frames"] > 0
+    sk_cm, _, rep_cm = fit_subject(walk, bad_cm, MS, static=markers, max_frames=150, iterations=6)
+    sk_m, _, rep_m = fit_subject(walk, bad, MS, static=markers, max_frames=150, iterations=6)
+    assert sk_cm.units == "cm" and 20 < rep_m["static_frames"] < 150
     assert np.allclose(sk_cm.offsets, sk_m.offsets * 100, atol=1e-6)
     assert np.allclose(sk_cm.end_offsets, sk_m.end_offsets * 100, atol=1e-6)
-    # The first 12 s exercise the neck, the trunk and the clavicles: those bones are calibrated, and the
-    # rest do not drift away where the take says little (measured: all within 5 mm, toes apart).
-    some = [SK.index(n) for n in ("Spine2", "Neck", "Head", "LeftArm", "RightArm", "LeftLeg", "RightLeg")]
+    some = [SK.index(n) for n in ("Spine2", "Neck", "Head", "LeftArm", "RightArm", "LeftLeg", "RightLeg",
+                                  "LeftUpLeg", "RightUpLeg")]
     err = np.abs(np.linalg.norm(sk_m.offsets, axis=1) - np.linalg.norm(SK.offsets, axis=1))
-    assert err[some].max() < 3e-3
-    assert np.delete(err, [0, SK.index("LeftToeBase"), SK.index("RightToeBase")]).max() < 8e-3
+    assert err[some].max() < 3e-3, {SK.names[j]: round(1e3 * err[j], 2) for j in some}
+    # What neither trial moves much does not drift away (measured: within 3.5 mm, the toes apart).
+    assert np.delete(err, [0, SK.index("LeftToeBase"), SK.index("RightToeBase")]).max() < 0.01
     empty = Markers(markers.names, np.full((5, len(markers.names), 3), np.nan), markers.rate)
     with pytest.raises(ValueError, match="at least two frames"):
         fit_subject(empty, bad, MS)

@@ -256,11 +256,15 @@ class _Part:
         s, C, P = self.size, self.C, self.n_points
         D = lam * np.maximum(np.einsum("pii->pi", Hp), 1e-9)
         Vinv = np.linalg.inv(Hp + D[:, :, None] * np.eye(s))
-        Y = B @ Vinv[:, None]  # (P, C, 15, s)
-        Ym = Y.transpose(1, 2, 0, 3).reshape(C * N_CAM, P * s)
-        Bm = B.transpose(1, 2, 0, 3).reshape(C * N_CAM, P * s)
-        S = Ym @ Bm.T
-        rhs = Ym @ gp.reshape(-1)
+        Bp = B.reshape(P, C * N_CAM, s)
+        Y = np.matmul(Bp, Vinv)  # (P, C*15, s): one small product per point
+        BpT = Bp.transpose(0, 2, 1)
+        S = np.zeros((C * N_CAM, C * N_CAM))
+        # batched small products in chunks of points: on a loaded machine one big GEMM is slower (BLAS
+        # threads), and all points at once would not fit in memory for large rigs
+        for a in range(0, P, 32):
+            S += np.matmul(Y[a:a + 32], BpT[a:a + 32]).sum(axis=0)
+        rhs = np.einsum("pis,ps->i", Y, gp)
         return S, rhs, Vinv
 
     def back(self, Vinv, gp, B, dc):

@@ -120,7 +120,8 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                     stack.append(("end", len(end_parents) - 1, opened))
                 else:
                     if label in name_line:
-                        fail(opened, f"duplicate joint name {quote_found(label)} (first at line {name_line[label]})")
+                        fail(opened, f"duplicate joint name {quote_found(label)} "
+                                     f"(first at line {name_line[label]})")
                     name_line[label] = opened
                     names.append(label)
                     parents.append(parent)
@@ -142,10 +143,12 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                 if not label:
                     fail(lineno, f"{word} without a joint name")
                 if kw == "ROOT" and stack:
-                    fail(lineno, f"ROOT {quote_found(label)} inside the block of another joint (missing '}}'?)")
+                    fail(lineno, f"ROOT {quote_found(label)} inside the block of another joint "
+                                 "(missing '}'?)")
                 if kw == "JOINT" and not in_joint:
                     fail(lineno, f"JOINT {quote_found(label)} outside a ROOT or JOINT block")
-                pending = (f"{word} {quote_found(label)}", label, stack[-1][1] if kw == "JOINT" else -1, lineno)
+                pending = (f"{word} {quote_found(label)}", label, stack[-1][1] if kw == "JOINT" else -1,
+                           lineno)
             elif kw == "END":
                 if rest.strip().upper() != "SITE":
                     fail(lineno, f"expected 'End Site', found {quote_found(st)}")
@@ -169,7 +172,8 @@ def _parse_hierarchy(text: str, name: str, units: str, up: str):
                     fail(lineno, "CHANNELS outside a ROOT or JOINT block")
                 toks = rest.split()
                 if not toks or not toks[0].isdigit():
-                    fail(lineno, f"CHANNELS needs a count, found {quote_found(toks[0]) if toks else 'nothing'}")
+                    found = quote_found(toks[0]) if toks else "nothing"
+                    fail(lineno, f"CHANNELS needs a count, found {found}")
                 count = int(toks[0])
                 listed = toks[1:]
                 if len(listed) != count:
@@ -239,7 +243,8 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
     except ValueError:
         n_frames = -1
     if n_frames < 0:
-        raise FormatError(name, f"Frames: expected a whole number >= 0, found {quote_found(m.group(1))}", line=line)
+        raise FormatError(name, f"Frames: expected a whole number >= 0, found {quote_found(m.group(1))}",
+                          line=line)
     pos, line = skip_blank(m.end(), line + 1)
     m = _FRAME_TIME_RE.match(data, pos)
     if m is None:
@@ -250,7 +255,8 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
     except ValueError:
         frame_time = float("nan")
     if not (np.isfinite(frame_time) and frame_time > 0):
-        raise FormatError(name, f"Frame Time: expected a positive number of seconds, found {quote_found(tok)}",
+        raise FormatError(name, "Frame Time: expected a positive number of seconds, found "
+                                f"{quote_found(tok)}",
                           line=line)
     body = memoryview(data)[m.end():]
     first_line = line + 1

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from mocap.errors import FormatError, MocapError
-from mocap.io.atomic import check_output_path
+from mocap.io.atomic import check_output_path, write_bytes_atomic
 from mocap.markerset import Markers
 
 __all__ = ["UNITS", "PROCESSORS", "C3DHeader", "parse_header", "read_c3d", "read_c3d_info", "write_c3d",
@@ -334,7 +334,12 @@ def decode_points(data: bytes, header: C3DHeader, n_points: int, n_frames: int, 
     vals = _f32(points.reshape(-1), proc) if elem == 4 else _i16(points.reshape(-1), proc).astype(np.float64)
     block = vals.reshape(n_frames, n_points, 4)
     xyz = block[..., :3] * (1.0 if elem == 4 else scale)
-    word = np.round(block[..., 3]).astype(np.int64)
+    # The 4th word is a 16-bit integer (stored as a float in float storage): a value that is not one
+    # (NaN, infinite, out of range: a corrupt file) marks the sample invalid, as do non-finite coordinates
+    # (some writers store missing samples as NaN floats).
+    w4 = block[..., 3]
+    ok = np.isfinite(w4) & (np.abs(w4) < 32768.0) & np.isfinite(xyz).all(axis=-1)
+    word = np.round(np.where(ok, w4, -1.0)).astype(np.int64)
     invalid = word < 0
     xyz[invalid] = np.nan
     res = (word & 0xFF) * abs(scale)
@@ -631,39 +636,28 @@ def write_c3d(path: str | os.PathLike, markers: Markers, *, units: str = "mm", u
     c["data"]["points"] = np.zeros((4, m, 0))
     if "rotations" in c["data"]:
         del c["data"]["rotations"]  # none; and ezc3d's check of their frame count divides by the frames
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part.c3d", dir=path.parent)
-    os.close(fd)
-    try:
+    # ezc3d writes into a private temporary folder (it wants a .c3d name; nothing named *.c3d may be left
+    # in the target folder by a kill); the finished bytes then go through write_bytes_atomic (a hidden
+    # '.NAME.XXXX.part' file in the target folder, fsynced, renamed into place).
+    with tempfile.TemporaryDirectory(prefix="mocap-c3d-") as d:
+        tmp = os.path.join(d, "header.c3d")
         c.write(tmp)
-        with open(tmp, "rb+") as fh:
+        with open(tmp, "rb") as fh:
             written = fh.read()
-            header = parse_header(written, str(path))
-            start = (header.data_start - 1) * 512
-            _, _, where = _walk_parameters(written, header, str(path))
-            if len(written) > start + 512 or "POINT:FRAMES" not in where or where["POINT:FRAMES"][0] != 2:
-                raise MocapError(f"{path}: ezc3d wrote an unexpected layout ({len(written)} bytes, data at "
-                                 f"byte {start}, POINT:FRAMES at {where.get('POINT:FRAMES')})")
-            fh.seek(where["POINT:FRAMES"][1])  # 16 bits, read unsigned past 32767; LONG_FRAMES past 65535
-            fh.write(np.array([min(f, _MAX_HEADER_FRAME)], "<u2").tobytes())
-            fh.seek(6)  # header words 4-5: first and last frame (16-bit; the TRIAL fields hold the rest)
-            fh.write(np.array([min(first, _MAX_HEADER_FRAME), min(first + f - 1, _MAX_HEADER_FRAME)],
-                              "<u2").tobytes())
-            fh.seek(12)  # the header's scale factor, as POINT:SCALE (ezc3d writes -1)
-            fh.write(np.array([-scale], "<f4").tobytes())
-            fh.seek(start)
-            fh.truncate()
-            fh.write(block.tobytes())
-            fh.write(bytes(-block.nbytes % 512))  # the data section fills whole 512-byte blocks
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    header = parse_header(written, str(path))
+    start = (header.data_start - 1) * 512
+    _, _, where = _walk_parameters(written, header, str(path))
+    if len(written) > start + 512 or "POINT:FRAMES" not in where or where["POINT:FRAMES"][0] != 2:
+        raise MocapError(f"{path}: ezc3d wrote an unexpected layout ({len(written)} bytes, data at "
+                         f"byte {start}, POINT:FRAMES at {where.get('POINT:FRAMES')})")
+    head = bytearray(written[:start].ljust(start, b"\0"))
+    at = where["POINT:FRAMES"][1]  # 16 bits, read unsigned past 32767; LONG_FRAMES past 65535
+    head[at:at + 2] = np.array([min(f, _MAX_HEADER_FRAME)], "<u2").tobytes()
+    # header words 4-5: first and last frame (16-bit; the TRIAL fields hold the rest)
+    head[6:10] = np.array([min(first, _MAX_HEADER_FRAME), min(first + f - 1, _MAX_HEADER_FRAME)],
+                          "<u2").tobytes()
+    head[12:16] = np.array([-scale], "<f4").tobytes()  # the header's scale factor, as POINT:SCALE
+    # The data section fills whole 512-byte blocks.
+    data = b"".join((bytes(head), block.tobytes(), bytes(-block.nbytes % 512)))
+    write_bytes_atomic(path, data, overwrite=overwrite)
     return path

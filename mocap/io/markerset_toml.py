@@ -28,6 +28,7 @@ import numpy as np
 
 from mocap.errors import FormatError, MocapError
 from mocap.io._numformat import format_fixed
+from mocap.io._numparse import quote_found
 from mocap.io.atomic import write_bytes_atomic
 from mocap.markerset import MarkerSet
 from mocap.motion import _Y_TO_Z
@@ -49,6 +50,14 @@ def read_markerset(path: str | os.PathLike) -> MarkerSet:
     except OSError as e:
         raise MocapError(f"{path}: cannot read ({e.strerror or e})") from None
     return parse_markerset(data, name=str(path))
+
+
+def _show(v) -> str:
+    """A found value for a message: strings quoted with escapes, anything else its repr; both cut short."""
+    if isinstance(v, str):
+        return quote_found(v)
+    r = repr(v)
+    return r if len(r) <= 60 else r[:60] + "..."
 
 
 def _is_number(v) -> bool:
@@ -96,7 +105,7 @@ def parse_markerset(data: bytes | str, *, name: str = "<markerset>") -> MarkerSe
 
     for key in doc:
         if key not in _TOP_KEYS:
-            fail(f"unknown top-level key {key!r}, expected {', '.join(_TOP_KEYS)}", None, key)
+            fail(f"unknown top-level key {_show(key)}, expected {', '.join(_TOP_KEYS)}", None, key)
     for key in ("name", "units"):
         if key not in doc:
             fail(f"missing top-level key {key!r}")
@@ -105,10 +114,10 @@ def parse_markerset(data: bytes | str, *, name: str = "<markerset>") -> MarkerSe
         fail(f"'name' must be a string, not {type(set_name).__name__}", None, "name")
     units = doc["units"]
     if not isinstance(units, str) or units not in UNITS:
-        fail(f"units must be one of {', '.join(map(repr, UNITS))}, not {units!r}", None, "units")
+        fail(f"units must be one of {', '.join(map(repr, UNITS))}, not {_show(units)}", None, "units")
     up = doc.get("up", "z")
     if not isinstance(up, str) or up not in ("y", "z"):
-        fail(f"up must be 'z' or 'y', not {up!r}", None, "up")
+        fail(f"up must be 'z' or 'y', not {_show(up)}", None, "up")
     markers = doc.get("markers")
     if markers is None:
         fail("no markers: expected one [[markers]] table per marker")
@@ -120,27 +129,27 @@ def parse_markerset(data: bytes | str, *, name: str = "<markerset>") -> MarkerSe
     names, joints, offsets, weights = [], [], [], []
     first_seen: dict[str, int] = {}
     for k, m in enumerate(markers):
-        label = f"marker {k + 1}" + (f" ({m['name']!r})" if isinstance(m.get("name"), str) else "")
+        label = f"marker {k + 1}" + (f" ({_show(m['name'])})" if isinstance(m.get("name"), str) else "")
         for key in m:
             if key not in _MARKER_KEYS:
-                fail(f"{label}: unknown key {key!r}, expected {', '.join(_MARKER_KEYS)}", k, key)
+                fail(f"{label}: unknown key {_show(key)}, expected {', '.join(_MARKER_KEYS)}", k, key)
         for key in ("name", "joint", "offset"):
             if key not in m:
-                fail(f"{label}: missing {key!r}", k)
+                fail(f"{label}: missing {_show(key)}", k)
         for key in ("name", "joint"):
             if not isinstance(m[key], str) or not m[key]:
-                fail(f"{label}: {key!r} must be a non-empty string, not {m[key]!r}", k, key)
+                fail(f"{label}: {_show(key)} must be a non-empty string, not {_show(m[key])}", k, key)
         off = m["offset"]
         if not (isinstance(off, list) and len(off) == 3 and all(_is_number(v) for v in off)):
-            fail(f"{label}: 'offset' must be an array of 3 numbers [x, y, z], not {off!r}", k, "offset")
+            fail(f"{label}: 'offset' must be an array of 3 numbers [x, y, z], not {_show(off)}", k, "offset")
         if not all(math.isfinite(v) for v in off):
-            fail(f"{label}: 'offset' must be finite, found {off!r}", k, "offset")
+            fail(f"{label}: 'offset' must be finite, found {_show(off)}", k, "offset")
         w = m.get("weight", 1.0)
         if not _is_number(w) or not math.isfinite(w) or w < 0:
-            fail(f"{label}: 'weight' must be a finite number >= 0, not {w!r}", k, "weight")
+            fail(f"{label}: 'weight' must be a finite number >= 0, not {_show(w)}", k, "weight")
         if m["name"] in first_seen:
             first = first_seen[m["name"]] + 1
-            fail(f"{label}: duplicate marker name {m['name']!r} (first is marker {first})", k, "name")
+            fail(f"{label}: duplicate marker name {_show(m['name'])} (first is marker {first})", k, "name")
         first_seen[m["name"]] = k
         names.append(m["name"])
         joints.append(m["joint"])

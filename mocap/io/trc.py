@@ -34,7 +34,7 @@ import numpy as np
 
 from mocap.errors import FormatError, MocapError
 from mocap.io._numformat import format_fixed_rows
-from mocap.io._numparse import NumberSyntaxError, parse_floats
+from mocap.io._numparse import NumberSyntaxError, parse_floats, quote_found
 from mocap.io.atomic import write_bytes_atomic
 from mocap.markerset import Markers
 
@@ -93,7 +93,7 @@ def parse_trc(data: bytes | str, *, name: str = "<trc>", up: str = "y") -> Marke
                           line=len(parts))
     head = [_header_line(parts[i], name, i + 1) for i in range(5)]
     if not head[0].split() or head[0].split()[0] != "PathFileType":
-        raise FormatError(name, f"expected 'PathFileType' at the start, found {head[0][:40]!r}", line=1)
+        raise FormatError(name, f"expected 'PathFileType' at the start, found {quote_found(head[0])}", line=1)
     keys, values = head[1].split(), head[2].split()
     for k in _REQUIRED:
         if k not in keys:
@@ -103,23 +103,26 @@ def parse_trc(data: bytes | str, *, name: str = "<trc>", up: str = "y") -> Marke
     meta = dict(zip(keys, values, strict=True))
     rate = _header_number(meta["DataRate"], "DataRate", name, float)
     if not (math.isfinite(rate) and rate > 0):
-        raise FormatError(name, f"DataRate must be a positive number of Hz, found {meta['DataRate']!r}",
+        raise FormatError(name, "DataRate must be a positive number of Hz, found "
+                                f"{quote_found(meta['DataRate'])}",
                           line=3)
     n_frames = _header_number(meta["NumFrames"], "NumFrames", name, int)
     n_markers = _header_number(meta["NumMarkers"], "NumMarkers", name, int)
     units = meta["Units"].lower()
     if units not in UNITS:
-        raise FormatError(name, f"Units must be one of {', '.join(UNITS)}, found {meta['Units']!r}", line=3)
+        raise FormatError(name, f"Units must be one of {', '.join(UNITS)}, found "
+                                f"{quote_found(meta['Units'])}", line=3)
     labels = [c.strip() for c in head[3].split("\t") if c.strip()]
     if labels[:2] != ["Frame#", "Time"]:
-        raise FormatError(name, f"expected 'Frame#' and 'Time' column labels, found {' '.join(labels[:2])!r}",
+        raise FormatError(name, "expected 'Frame#' and 'Time' column labels, found "
+                                f"{quote_found(' '.join(labels[:2]))}",
                           line=4)
     names = labels[2:]
     if len(names) != n_markers:
         raise FormatError(name, f"NumMarkers is {n_markers} but line 4 names {len(names)} markers", line=4)
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
-        raise FormatError(name, f"marker {dup!r} is named twice", line=4)
+        raise FormatError(name, f"marker {quote_found(dup)} is named twice", line=4)
     if len(head[4].split()) != 3 * n_markers:
         raise FormatError(name, f"expected {3 * n_markers} coordinate labels (X1 Y1 Z1 ...), "
                                 f"found {len(head[4].split())}", line=5)
@@ -133,9 +136,10 @@ def parse_trc(data: bytes | str, *, name: str = "<trc>", up: str = "y") -> Marke
         if miss.size:
             raise FormatError(name, f"column {col + 1} ({label}) is empty", line=int(rows_line[miss[0]]))
     frames = grid[:, 0]
-    bad = np.flatnonzero(frames != np.round(frames))
+    bad = np.flatnonzero((frames != np.round(frames)) | ~(np.abs(frames) <= 2.0**53))
     if bad.size:
-        raise FormatError(name, f"column 1 (Frame#): expected a whole number, found {frames[bad[0]]!r}",
+        raise FormatError(name, "column 1 (Frame#): expected a whole number (|n| <= 2^53), found "
+                                f"{float(frames[bad[0]]):.10g}",
                           line=int(rows_line[bad[0]]))
     pos = grid[:, 2:].reshape(grid.shape[0], n_markers, 3) * UNITS[units]
     pos[np.isnan(pos).any(axis=-1)] = np.nan
@@ -154,7 +158,7 @@ def _header_number(text: str, key: str, name: str, kind):
         return v
     except (ValueError, OverflowError):
         what = "a whole number >= 0" if kind is int else "a number"
-        raise FormatError(name, f"{key} must be {what}, found {text[:40]!r}", line=3) from None
+        raise FormatError(name, f"{key} must be {what}, found {quote_found(text)}", line=3) from None
 
 
 def _parse_rows(body: bytes, ncol: int, first_line: int, name: str):
@@ -199,15 +203,15 @@ def _parse_rows(body: bytes, ncol: int, first_line: int, name: str):
         line, col = where(cell)
         end = line_ends[kept[cell_row[cell]]]
         nxt = cell_start[cell + 1] - 1 if cell + 1 < cell_start.size else end
-        text = body[cell_start[cell]:min(nxt, end)].strip().decode("utf-8", "replace")
-        raise FormatError(name, f"{col}: expected a number, found {text[:40]!r}", line=line)
+        text = body[cell_start[cell]:min(nxt, end)].strip()
+        raise FormatError(name, f"{col}: expected a number, found {quote_found(text)}", line=line)
     try:
         values = parse_floats(body)
     except NumberSyntaxError as e:
         cell = int(tok_cell[np.searchsorted(tok, e.offset, side="right") - 1])
         line, col = where(cell)
-        raise FormatError(name, f"{col}: expected a number, found "
-                                f"{e.token[:40].decode('utf-8', 'replace')!r}", line=line) from None
+        raise FormatError(name, f"{col}: expected a number, found {quote_found(e.token)}",
+                          line=line) from None
     cols = cell_col[tok_cell]
     extra = np.flatnonzero(cols >= ncol)
     if extra.size:

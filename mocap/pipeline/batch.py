@@ -171,7 +171,9 @@ def _local(sessions, workers, kw, display) -> dict:
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
     results = {}
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(sessions)), mp_context=ctx)
+    # a fresh process per session: a stage that forks (calibration's detection) must not fork a process
+    # whose OpenCV or BLAS threads ran an earlier session (a lock held at fork time never comes free)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(sessions)), mp_context=ctx, max_tasks_per_child=1)
     try:
         futures = {pool.submit(run_one, s, queue=queue, **kw): s for s in sessions}
         for fut in as_completed(futures):

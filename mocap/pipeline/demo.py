@@ -21,6 +21,8 @@ DEMO_OPTIONS = {"cameras": 6, "resolution": (1024, 544), "duration": 4.0, "calib
 BARS = {"focal_pct_max": 0.1, "principal_px_max": 1.0, "centre_mm_max": 1.0, "angle_deg_max": 0.02,
         "marker_rmse_mm": 0.5, "completeness": 0.995, "label_accuracy": 0.999, "joint_position_mm": 2.0,
         "joint_angle_rmse_deg": 1.0}
+BARS.update({f"aligned_{k}": BARS[k] for k in ("marker_rmse_mm", "completeness", "label_accuracy",
+                                               "joint_position_mm", "joint_angle_rmse_deg")})
 
 
 def _say(text: str) -> None:
@@ -49,6 +51,17 @@ def make_demo_session(out: Path, *, motion: str = "walk", force: bool = False, *
     return summary
 
 
+def _in_fresh_process(fn, *args, **kwargs):
+    """fn(*args, **kwargs) in a spawned process. Rendering the board images starts OpenCV's thread pool;
+    done here, it would be inherited by the worker processes that calibration later forks, and a pool
+    lock held at fork time deadlocks them."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
+        return ex.submit(fn, *args, **kwargs).result()
+
+
 def _table(summary: dict) -> str:
     from mocap.pipeline.evaluate import _LABELS
 
@@ -63,7 +76,7 @@ def _table(summary: dict) -> str:
         if bar is None:
             mark = ""
         else:
-            at_least = key in ("completeness", "label_accuracy")
+            at_least = key.removeprefix("aligned_") in ("completeness", "label_accuracy")
             ok = v >= bar if at_least else v <= bar
             b = 100.0 * bar if pct else bar
             mark = f"{'>=' if at_least else '<='} {b:g}  {'ok' if ok else 'MISSED'}"
@@ -89,7 +102,7 @@ def run_demo(out: Path, *, motion: str = "walk", force: bool = False, report: bo
     _say(f"mocap demo: a synthetic '{motion}' capture, {o['cameras']} cameras "
          f"{o['resolution'][0]}x{o['resolution'][1]}, {o['duration']:g} s at 120 Hz, in {out}")
     _say("[synth] making the session (board images, floor, wand wave, 2D marker detections, truth)")
-    s = make_demo_session(out, motion=motion, force=force, **(overrides or {}))
+    s = _in_fresh_process(make_demo_session, out, motion=motion, force=force, **(overrides or {}))
     if not o.get("calibration", True):
         with open(out / "session.toml", "a", encoding="utf-8") as f:
             f.write('\n[calibration]\nuse = "truth"\n')

@@ -119,7 +119,8 @@ def calibration_errors(rig, truth) -> dict:
         aligned = _camera_table(rig, truth, rig.R[ie] @ Q.T, (s * (Q @ rig.centers[ie].T)).T + t, ie, it)
         out["alignment"] = {"scale": float(s), "rotation_deg": float(_rotation_angle_deg(Q[None],
                                                                                           np.eye(3)[None])[0]),
-                            "translation_mm": float(1000.0 * np.linalg.norm(t))}
+                            "translation_mm": float(1000.0 * np.linalg.norm(t)),
+                            "matrix": Q.tolist(), "translation_m": t.tolist()}
     for k, c in enumerate(ie):
         row = {"name": rig.names[c], "truth": truth.names[it[k]]}
         row.update({key: float(v[k]) for key, v in raw.items()})
@@ -254,10 +255,11 @@ def _metres(motion):
     return change_up(change_units(motion, "m"), "z")
 
 
-def motion_errors(motion, truth, *, joints=None) -> dict:
+def motion_errors(motion, truth, *, joints=None, align=None) -> dict:
     """A solved `Motion` against the true one: joints matched by name, frames by index (the shorter take).
 
-    joints: names that count for the overall angle RMSE (default: every common joint). Errors in mm and
+    joints: names that count for the overall angle RMSE (default: every common joint). align: (s, Q, t), a
+    similarity applied to the solved world (positions, and the roots' rotations) first. Errors in mm and
     degrees; per joint: position error mean, angle RMSE."""
     from mocap.rotations import quat_angle
 
@@ -272,8 +274,17 @@ def motion_errors(motion, truth, *, joints=None) -> dict:
     n = min(a.n_frames, b.n_frames)
     _, pa = a.forward_kinematics()
     _, pb = b.forward_kinematics()
+    rot_a = np.asarray(a.rotations)
+    if align is not None:
+        from mocap.rotations import quat_from_matrix, quat_mul
+
+        s, Q, t = align
+        pa = s * pa @ np.asarray(Q).T + np.asarray(t)
+        rot_a = rot_a.copy()
+        roots = a.skeleton.roots
+        rot_a[:, roots] = quat_mul(quat_from_matrix(np.asarray(Q)), rot_a[:, roots])
     pos = np.linalg.norm(pa[:n, ia] - pb[:n, ib], axis=-1) * 1000.0  # (F, J) mm
-    ang = np.degrees(quat_angle(a.rotations[:n, ia], b.rotations[:n, ib]))  # (F, J) degrees
+    ang = np.degrees(quat_angle(rot_a[:n, ia], b.rotations[:n, ib]))  # (F, J) degrees
     sel = np.ones(len(common), bool) if joints is None else np.isin(common, list(joints))
     per = [{"name": name, "position_mm": float(pos[:, j].mean()) if n else None,
             "angle_rmse_deg": _rms(ang[:, j])} for j, name in enumerate(common)]
@@ -383,7 +394,8 @@ def evaluate(output_dir, truth_dir, *, match_tol: float = 0.01, markerset=None) 
         raise MocapError(f"{tdir}: no truth files (expected calibration.toml, markers.trc, motion.bvh, "
                          "markerset.toml)")
     res: dict = {"output": str(out_dir), "truth": str(tdir), "calibration": None, "markers": None,
-                 "motion": None, "solve": None, "skipped": {}}
+                 "motion": None, "solve": None, "markers_aligned": None, "motion_aligned": None,
+                 "skipped": {}}
 
     def read_markers(path: Path):
         if path.suffix.lower() == ".trc":
@@ -404,8 +416,12 @@ def evaluate(output_dir, truth_dir, *, match_tol: float = 0.01, markerset=None) 
     ms = read_markerset(ms_path) if ms_path is not None else None
 
     cal = out_dir / "calibration.toml"
+    align = None
     if cal.is_file() and truth_rig is not None:
         res["calibration"] = calibration_errors(read_calibration(cal)[0], truth_rig)
+        al = res["calibration"]["alignment"]
+        if al is not None:
+            align = (al["scale"], np.array(al["matrix"]), np.array(al["translation_m"]))
     else:
         res["skipped"]["calibration"] = f"no {cal.name} in the output" if not cal.is_file() else "no truth"
 
@@ -418,6 +434,14 @@ def evaluate(output_dir, truth_dir, *, match_tol: float = 0.01, markerset=None) 
         res["markers"] = marker_errors(est_markers, truth_markers, seen=seen, match_tol=match_tol)
         res["markers"]["completeness_basis"] = ("seen by >= 2 cameras" if seen is not None
                                                 else "all true marker-frames")
+        if align is not None:  # the same markers in the true world frame: reconstruction apart from it
+            from mocap.markerset import Markers
+
+            s, Q, t = align
+            X = s * np.asarray(est_markers.positions) @ Q.T + t
+            am = Markers(est_markers.names, X, est_markers.rate, frames=est_markers.frames,
+                         times=est_markers.times, filled=est_markers.filled)
+            res["markers_aligned"] = marker_errors(am, truth_markers, seen=seen, match_tol=match_tol)
     else:
         res["skipped"]["markers"] = "no markers.trc in the output" if mk is None else "no truth markers"
 
@@ -427,6 +451,8 @@ def evaluate(output_dir, truth_dir, *, match_tol: float = 0.01, markerset=None) 
         if truth_motion is not None:
             joints = _marker_joints(truth_motion.skeleton, ms) if ms is not None else None
             res["motion"] = motion_errors(motion, truth_motion, joints=joints)
+            if align is not None:
+                res["motion_aligned"] = motion_errors(motion, truth_motion, joints=joints, align=align)
         else:
             res["skipped"]["motion"] = "no truth motion"
         observed = est_markers if est_markers is not None else truth_markers
@@ -445,6 +471,7 @@ def evaluate(output_dir, truth_dir, *, match_tol: float = 0.01, markerset=None) 
 def summary(res: dict) -> dict:
     """The headline numbers of an evaluation (flat; None where not evaluated)."""
     c, m, mo, s = res.get("calibration"), res.get("markers"), res.get("motion"), res.get("solve")
+    ma, moa = res.get("markers_aligned") or {}, res.get("motion_aligned") or {}
     cm = (c or {}).get("max", {})
     return {
         "focal_pct_max": _f(cm.get("focal_pct")),
@@ -460,6 +487,13 @@ def summary(res: dict) -> dict:
         "joint_position_mm": _f((mo or {}).get("joint_position_mm")),
         "joint_angle_rmse_deg": _f((mo or {}).get("joint_angle_rmse_deg")),
         "marker_rms_mm": _f((s or {}).get("marker_rms_mm")),
+        # the same in the true world frame (after the calibration's best-fit similarity)
+        "aligned_marker_rmse_mm": _f(ma.get("rmse_mm")),
+        "aligned_completeness": _f(ma.get("completeness")),
+        "aligned_label_accuracy": _f(ma.get("label_accuracy")),
+        "aligned_ghost_fraction": _f(ma.get("ghost_fraction")),
+        "aligned_joint_position_mm": _f(moa.get("joint_position_mm")),
+        "aligned_joint_angle_rmse_deg": _f(moa.get("joint_angle_rmse_deg")),
     }
 
 
@@ -477,6 +511,12 @@ _LABELS = [
     ("joint_position_mm", "joint position error, mean", "mm", 3),
     ("joint_angle_rmse_deg", "joint angle RMSE", "deg", 3),
     ("marker_rms_mm", "solve marker RMS", "mm", 3),
+    ("aligned_marker_rmse_mm", "after similarity: 3D marker RMSE", "mm", 3),
+    ("aligned_completeness", "after similarity: marker-frames reconstructed", "%", 3),
+    ("aligned_label_accuracy", "after similarity: labels correct", "%", 3),
+    ("aligned_ghost_fraction", "after similarity: ghost points", "%", 3),
+    ("aligned_joint_position_mm", "after similarity: joint position error, mean", "mm", 3),
+    ("aligned_joint_angle_rmse_deg", "after similarity: joint angle RMSE", "deg", 3),
 ]
 
 

@@ -79,9 +79,15 @@ def run_case(case: Case, folder: Path, *, progress=None) -> dict:
     folder = Path(folder)
     t0 = time.perf_counter()
     if not (folder / "session.toml").is_file():
-        make_session(folder, SynthOptions(motion=case.motion, duration=case.duration, cameras=case.cameras,
-                                          resolution=case.resolution, calibration=case.calibration,
-                                          seed=case.seed, **case.extra))
+        opt = SynthOptions(motion=case.motion, duration=case.duration, cameras=case.cameras,
+                           resolution=case.resolution, calibration=case.calibration, seed=case.seed,
+                           **case.extra)
+        if case.calibration:  # board images: rendered in a fresh process (see demo._in_fresh_process)
+            from mocap.pipeline.demo import _in_fresh_process
+
+            _in_fresh_process(make_session, folder, opt)
+        else:
+            make_session(folder, opt)
         if not case.calibration:
             with open(folder / "session.toml", "a", encoding="utf-8") as f:
                 f.write('\n[calibration]\nuse = "truth"\n')

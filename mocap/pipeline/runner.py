@@ -7,7 +7,7 @@ stage says which settings it takes from ``session.toml``, which files it reads a
 gone; otherwise it is "up to date". An output that was changed by hand since the run wrote it, or that
 the runner did not write, is never overwritten without ``force``.
 
-Progress goes to stderr: a live line per stage on a terminal, otherwise one line per stage. Every run
+Progress goes to stderr, one line per stage (begun when it starts, ended when it ends). Every run
 appends to its own log file ``SESSION/output/logs/run-YYYYMMDD-HHMMSS-PID.log``.
 """
 
@@ -17,7 +17,6 @@ import json
 import logging
 import os
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -100,49 +99,38 @@ class _Lock:
 
 
 class _Progress:
-    """stderr progress: on a terminal one live line per stage (elapsed time ticking), else one line per
-    stage when it ends; ``callback(event, stage, info)`` for other observers (``mocap batch``)."""
+    """stderr progress, one line per stage: begun when the stage starts ("[2/5] reconstruct ...") and
+    ended when it ends (status, time, headline numbers), so a log shows what is running and never floods;
+    on a terminal an up-to-date stage's line is rewritten in place. No thread: the stages fork worker
+    processes, and a thread holding a lock at fork time would deadlock them.
+    ``callback(event, stage, info)`` for other observers (``mocap batch``)."""
 
     def __init__(self, mode, n: int, callback=None):
         self.mode = mode
         self.tty = mode == "auto" and sys.stderr.isatty()
         self.n = n
         self.callback = callback
-        self._stop = None
-        self._thread = None
+        self._started = False
 
     def start(self, i: int, stage: str) -> None:
         if self.callback:
             self.callback("start", stage, {"index": i, "of": self.n})
-        if self.tty:
-            self._stop = threading.Event()
-            t0 = time.perf_counter()
-
-            def tick():
-                while not self._stop.wait(0.25):
-                    sys.stderr.write(f"\r[{i}/{self.n}] {stage} ... {time.perf_counter() - t0:.1f} s\x1b[K")
-                    sys.stderr.flush()
-
-            sys.stderr.write(f"\r[{i}/{self.n}] {stage} ...\x1b[K")
-            self._thread = threading.Thread(target=tick, daemon=True)
-            self._thread.start()
+        if self.mode is not None:
+            sys.stderr.write(f"[{i}/{self.n}] {stage} ...")
+            sys.stderr.flush()
+            self._started = True
 
     def end(self, i: int, stage: str, status: str, seconds: float, note: str = "") -> None:
-        if self._thread is not None:
-            self._stop.set()
-            self._thread.join()
-            self._thread = None
         if self.callback:
             self.callback("end", stage, {"index": i, "of": self.n, "status": status, "seconds": seconds})
+        started, self._started = self._started, False
         if self.mode is None:
             return
-        text = f"[{i}/{self.n}] {stage}: {status}" + (f" in {seconds:.1f} s" if status == "done" else "")
-        if note:
-            text += f" ({note})"
-        if self.tty:
-            sys.stderr.write(f"\r{text}\x1b[K\n")
+        tail = status + (f" in {seconds:.1f} s" if status == "done" else "") + (f" ({note})" if note else "")
+        if started:
+            sys.stderr.write(f" {tail}\n")
         else:
-            sys.stderr.write(text + "\n")
+            sys.stderr.write(f"[{i}/{self.n}] {stage}: {tail}\n")
         sys.stderr.flush()
 
 

@@ -199,19 +199,24 @@ _CHUNK_DETECTIONS = 40_000  # detections per block of whole frames (the arrays t
 
 def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar_px: float = 2.0,
                reprojection_px: float = 2.0, min_cameras: int = 3, max_residual_px: float = 1.5,
-               outlier_px: float = 1.0, iterations: int = 1, passes: int = 2,
+               outlier_px: float = 1.0, iterations: int = 1, passes: int = 2, two_camera_gate: float = 0.05,
                chunk: int = _CHUNK_DETECTIONS) -> CorrespondenceResult:
     """3D points from unlabelled detections (rows ``frame``, ``camera``, raw pixels ``xy``, undistorted
     normalised ``xn``; sorted by frame); see the module docstring. Thresholds in pixels. After the first
     pass, the detections left unused are matched again (``passes`` in all): blobs freed by a rejected or
-    split hypothesis get a second chance. Frames are independent, so the capture is processed in blocks of
-    whole frames holding about ``chunk`` detections each (memory traffic, not arithmetic, bounds numpy)."""
+    split hypothesis get a second chance. Then the blobs still unused that pair unambiguously between two
+    cameras make 2-camera points where they bridge a one-frame hole: a point of 3+ cameras lies within
+    ``two_camera_gate`` metres in the previous or next frame and its marker has no point in this frame
+    (0: no 2-camera points, unless ``min_cameras`` is 2). Frames are independent, so the capture is
+    processed in blocks of whole frames holding about ``chunk`` detections each (memory traffic, not
+    arithmetic, bounds numpy)."""
     frame = np.asarray(frame, np.int64)
     camera = np.asarray(camera, np.int64)
     xy = np.asarray(xy, np.float64)
     xn = np.asarray(xn, np.float64)
     kw = dict(epipolar_px=epipolar_px, reprojection_px=reprojection_px, min_cameras=min_cameras,
-              max_residual_px=max_residual_px, outlier_px=outlier_px, iterations=iterations, passes=passes)
+              max_residual_px=max_residual_px, outlier_px=outlier_px, iterations=iterations, passes=passes,
+              two_camera_gate=two_camera_gate)
     N = frame.shape[0]
     if N and (np.diff(frame) < 0).any():
         raise ValueError("detections must be sorted by frame")
@@ -235,8 +240,36 @@ def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar
                                 stats)
 
 
+def _bridges(r: CorrespondenceResult, frame, xyz, gate: float) -> np.ndarray:
+    """(len(r.frame),) bool: the point of ``r`` has, in the previous or next frame, a point of (frame,
+    xyz) within ``gate`` metres whose marker has no point within ``gate`` in the point's own frame."""
+    ok = np.zeros(len(r.frame), bool)
+    if len(r.frame) == 0 or len(frame) == 0 or gate <= 0:
+        return ok
+    from scipy.spatial import cKDTree
+
+    S = 1000.0 * gate  # frames apart by one are farther apart than the gate
+    tree = cKDTree(np.column_stack([xyz, frame * S]))
+    for df in (-1, 1):
+        d, idx = tree.query(np.column_stack([r.xyz, (r.frame + df) * S]), distance_upper_bound=gate)
+        hit = np.flatnonzero(np.isfinite(d))
+        d2, _ = tree.query(np.column_stack([xyz[idx[hit]], r.frame[hit] * S]), distance_upper_bound=gate)
+        ok[hit[~np.isfinite(d2)]] = True
+    return ok
+
+
+def _select_points(r: CorrespondenceResult, keep: np.ndarray) -> CorrespondenceResult:
+    V = r.views[keep]
+    assignment = np.full(r.assignment.shape[0], -1, np.int64)
+    pr, pc = np.nonzero(V >= 0)
+    assignment[V[pr, pc]] = pr
+    return CorrespondenceResult(r.frame[keep], r.xyz[keep], r.residual[keep], r.n_cameras[keep], V,
+                                assignment, {"points": int(keep.sum())})
+
+
 def _correspond_block(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, reprojection_px, min_cameras,
-                      max_residual_px, outlier_px, iterations, passes) -> CorrespondenceResult:
+                      max_residual_px, outlier_px, iterations, passes, two_camera_gate
+                      ) -> CorrespondenceResult:
     N = frame.shape[0]
     kw = dict(epipolar_px=epipolar_px, reprojection_px=reprojection_px, min_cameras=min_cameras,
               max_residual_px=max_residual_px, outlier_px=outlier_px, iterations=iterations)
@@ -250,11 +283,15 @@ def _correspond_block(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, rep
         rows = rows[r.assignment < 0]
         if rows.size == 0 or r.stats["points"] == 0:
             break
-    if min_cameras <= 2 and rows.size:
+    if rows.size and (min_cameras <= 2 or two_camera_gate > 0):
         r = _two_view_points(rig, frame[rows], camera[rows], xy[rows], xn[rows], epipolar_px, max_residual_px,
                              iterations)
+        if min_cameras > 2:  # only where they bridge a one-frame hole in a point of 3+ cameras
+            keep = _bridges(r, np.concatenate([q.frame for q, _ in parts]),
+                            np.concatenate([q.xyz for q, _ in parts]), two_camera_gate)
+            r = _select_points(r, keep)
         parts.append((r, rows))
-        stats["two_camera_points"] = r.stats["points"]
+        stats["two_camera_points"] = int(len(r.frame))
     stats["detections"] = int(N)
     fr = np.concatenate([r.frame for r, _ in parts])
     order = np.argsort(fr, kind="stable")

@@ -59,13 +59,13 @@ class LabelOptions:
     between pieces of one label; min_length: shorter trajectories are left unlabelled; margin: the best
     candidate's cost must be at least ``margin`` below the second's (costs: squared exact-distance
     error in units of tol_exact, 2 without one; half the squared prediction error in units of its
-    tolerance, 2 without one; 10 times the share of frames breaking a bound); short_length: pieces
+    tolerance, capped at 2, and 2 without one; 3 without an exact distance; 10 times the share of frames breaking a bound); short_length: pieces
     shorter than this need exact evidence; eval_frames: at most this many frames
     of a trajectory are compared (evenly spread); swap_min_frames: consecutive inconsistent samples that
     split a trajectory; max_nodes: search budget of the seed; max_reseeds: further searches where long
     unlabelled pieces remain; max_gap: frames a label's prediction
     reaches across a gap; pred_tol, pred_growth: tolerance of the neighbour prediction (metres, plus
-    metres per frame of gap)."""
+    metres per frame of gap); pred_max_gap: frames beyond which a prediction is no evidence."""
 
     seed_frames: int = 30
     seed_fraction: float = 0.8
@@ -80,12 +80,13 @@ class LabelOptions:
     margin: float = 1.0
     short_length: int = 10
     eval_frames: int = 60
-    swap_min_frames: int = 3
+    swap_min_frames: int = 1
     max_nodes: int = 20_000
     max_gap: int = 240
     max_reseeds: int = 20
     pred_tol: float = 0.03
     pred_growth: float = 0.0005
+    pred_max_gap: int = 60
 
 
 def _kabsch_rms(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray]:
@@ -503,12 +504,14 @@ class _State:
         pr = self._prediction(fr[0], fr[-1], self.x[fr[0], col], self.x[fr[-1], col], free)
         has_pr = np.isfinite(pr)
         ok = free & (bad_frac < 0.05)
-        ok &= np.where(has_ex, e_med < opt.tol_exact, has_pr & (pr < 1.0))
-        ok &= ~(has_pr & (pr > 3.0))
-        if fr.size < opt.short_length:  # short pieces (stray ghosts mostly) need exact evidence
-            ok &= has_ex
-        c = (np.where(has_ex, (e_med / opt.tol_exact) ** 2, 2.0) + np.where(has_pr, 0.5 * pr ** 2, 2.0)
-             + 10.0 * bad_frac)
+        # Exact distances decide; a prediction alone must be close; a far prediction rejects a label
+        # only without exact evidence (the label's last piece may be the one that was wrong).
+        ok &= np.where(has_ex, e_med < opt.tol_exact, has_pr & (pr < 0.5))
+        ok &= ~(~has_ex & has_pr & (pr > 3.0))
+        if fr.size < opt.short_length:  # short pieces (stray ghosts mostly): exact evidence, and close
+            ok &= has_ex & (e_med < 0.5 * opt.tol_exact) & ~(has_pr & (pr > 1.0))
+        c = (np.where(has_ex, (e_med / opt.tol_exact) ** 2, 3.0)
+             + np.where(has_pr, 0.5 * np.minimum(pr, 2.0) ** 2, 2.0) + 10.0 * bad_frac)
         cost[ok] = c[ok]
         return cost, has_ex | has_pr
 
@@ -568,7 +571,8 @@ class _State:
             tol = opt.pred_tol + opt.pred_growth * gap
             reach = opt.pred_tol + opt.max_speed * gap / self._rate
             raw = np.linalg.norm(x - pred, axis=-1)
-            dist = np.where(enough, raw / tol, np.where(raw > reach, 10.0, np.nan))
+            dist = np.where(enough & (gap <= opt.pred_max_gap), raw / tol,
+                            np.where(raw > reach, 10.0, np.nan))
             out[la] = np.fmax(out[la], dist)
         return out
 
@@ -577,7 +581,8 @@ class _State:
 
 def _segment_errors(st: _State) -> np.ndarray:
     """(F, M) mean exact-distance error of each labelled sample to its visible segment partners (NaN where
-    there is none)."""
+    there is none). Two exchanged markers still agree with each other, and the others disagree with both,
+    so every marker of the segment shows it; the pieces are cut there and labelled again."""
     tpl = st.tpl
     lp = st.lp
     n_f, m = lp.shape[:2]
@@ -588,8 +593,7 @@ def _segment_errors(st: _State) -> np.ndarray:
         err = np.abs(d - tpl.lo[np.ix_(g, g)][None])
         mask = np.isfinite(err) & ~np.eye(g.size, dtype=bool)[None]
         n = mask.sum(axis=2)
-        with np.errstate(invalid="ignore"):
-            out[:, g] = np.where(n > 0, np.where(mask, err, 0.0).sum(axis=2) / np.maximum(n, 1), np.nan)
+        out[:, g] = np.where(n > 0, np.where(mask, err, 0.0).sum(axis=2) / np.maximum(n, 1), np.nan)
     return out
 
 
@@ -765,8 +769,12 @@ def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton
                 if hi_f <= lo_f:
                     continue
                 if first:
+                    # The part before the first inconsistency keeps its label (unless it is itself one).
                     st.pieces[p][1], st.pieces[p][2], st.pieces[p][5] = lo_f, hi_f - 1, a
-                    new_pieces.append(p)
+                    if b[0]:
+                        new_pieces.append(p)
+                    else:
+                        st.set_label(p, a, st.pieces[p][4])
                     first = False
                 else:
                     st.pieces.append([col, lo_f, hi_f - 1, -1, 0.0, a])
@@ -775,6 +783,8 @@ def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton
             break
         new_pieces.sort(key=lambda p: st.pieces[p][1])
         _propagate(st, new_pieces, counts)
+    order = sorted(range(len(st.pieces)), key=lambda p: st.pieces[p][1])
+    _reseed(st, order, counts)
     # Output.
     res_in = tracks.residuals
     res = np.full((n_f, m), np.nan)

@@ -20,7 +20,10 @@ class ReconstructOptions:
     dropped and the point re-solved (if enough cameras remain); max_residual_px: points with a larger RMS
     reprojection error are rejected; iterations: Gauss-Newton steps (after the linear solution one step
     already reaches the optimum to 1e-7 mm on the synthetic captures); passes: correspondence passes (the
-    detections left unused by one are matched again); labelled_min_cameras: cameras a labelled point needs;
+    detections left unused by one are matched again); two_camera_gate: blobs left over that pair
+    unambiguously between two cameras become a point where it bridges a one-frame hole of a point of
+    ``min_cameras`` within this distance (metres) in the previous or next frame (0: never);
+    labelled_min_cameras: cameras a labelled point needs;
     max_spline_gap: longest gap (frames) filled by a cubic spline; max_rigid_gap: longest gap filled from
     the other markers of its segment (0: the gap filler's default); fill_gaps: fill gaps at all."""
 
@@ -31,6 +34,7 @@ class ReconstructOptions:
     max_residual_px: float = 1.5
     iterations: int = 1
     passes: int = 2
+    two_camera_gate: float = 0.05
     labelled_min_cameras: int = 2
     max_spline_gap: int = 10
     max_rigid_gap: int = 0
@@ -48,6 +52,8 @@ class ReconstructOptions:
                 raise UsageError(f"{name} must be a positive number of pixels, not {v!r}")
         if not 0 <= self.iterations <= 50:
             raise UsageError(f"iterations must be between 0 and 50, not {self.iterations}")
+        if not (isinstance(self.two_camera_gate, int | float) and 0 <= self.two_camera_gate <= 1):
+            raise UsageError(f"two_camera_gate must be between 0 and 1 metre, not {self.two_camera_gate!r}")
         if not 1 <= self.passes <= 10:
             raise UsageError(f"passes must be between 1 and 10, not {self.passes}")
         if self.max_spline_gap < 0:

@@ -134,7 +134,7 @@ def reconstruct_points(detections: Detections, rig: CameraRig, options: Reconstr
         r = correspond(rig, det.frame, det.camera, det.xy, xn, n_frames, epipolar_px=opt.epipolar_px,
                        reprojection_px=opt.reprojection_px, min_cameras=opt.min_cameras,
                        max_residual_px=opt.max_residual_px, outlier_px=opt.outlier_px,
-                       iterations=opt.iterations, passes=opt.passes)
+                       iterations=opt.iterations, passes=opt.passes, two_camera_gate=opt.two_camera_gate)
         V, xyz, stats = r.views, r.xyz, r.stats
         timings["correspondence"] = time.perf_counter() - t
         points = Points3D(r.frame, xyz, r.residual, r.n_cameras, n_frames)

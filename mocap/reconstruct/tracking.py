@@ -37,15 +37,16 @@ class TrackOptions:
     """Tracking parameters (metres, frames, metres per second).
 
     gate: gate radius of a track with three or more samples (constant-acceleration prediction; the
-      prediction error on the synthetic presets is below 4 mm plus noise), growing linearly with the
-      frames since the track was last seen; gate_young: for a track with two samples (constant velocity:
+      prediction error on the synthetic presets is below 4 mm plus noise), growing with the square root
+      of the frames since the track was last seen (a ghost next to an occluded marker should not be
+      carried onto the marker when it reappears; a fast marker's track may end instead); gate_young: for a track with two samples (constant velocity:
       up to 17 mm at 12 m/s finger speeds); gate_newborn: a track seen once, predicted with a neighbour's
       velocity (within neighbour_radius); max_speed: bounds the gate of a track seen once with no moving
       neighbour (max_speed / rate per frame); max_misses: frames a track may go unseen before it ends;
       min_length: tracks with fewer samples are dropped (ghosts); ambiguity_ratio, ambiguity_margin: a
       competing candidate at distance < ratio * best + margin makes the link ambiguous (the track ends)."""
 
-    gate: float = 0.02
+    gate: float = 0.012
     gate_young: float = 0.03
     gate_newborn: float = 0.04
     max_speed: float = 15.0
@@ -118,7 +119,7 @@ def _predict(tr: _Tracks, frame: int, opt: TrackOptions, rate: float) -> tuple[n
         w2 = (frame - t0) * (frame - t1) / ((t2 - t0) * (t2 - t1))
         pp = p[q]
         pred[q] = w0[:, None] * pp[:, 0] + w1[:, None] * pp[:, 1] + w2[:, None] * pp[:, 2]
-        gate[q] = opt.gate * dt[q]
+        gate[q] = opt.gate * np.sqrt(dt[q])
     y = nobs == 2
     if y.any():
         v = (p[y, 0] - p[y, 1]) / (t[y, 0] - t[y, 1])[:, None]

@@ -43,7 +43,7 @@ def camera_offsets(camera: np.ndarray, n_cameras: int):
 
 def undistort_detections(rig: CameraRig, camera, xy) -> np.ndarray:
     """(N, 2) undistorted normalised coordinates of raw pixels ``xy`` (N, 2) seen by cameras ``camera``
-    (N,): the camera model's Newton inverse, 4 steps, then 12 for the few points not yet within 1e-6 px."""
+    (N,): the camera model's Newton inverse, 3 steps, then 12 for the few points not yet within 1e-6 px."""
     camera = np.asarray(camera, np.int64)
     xy = np.asarray(xy, np.float64).reshape(-1, 2)
     out = np.empty_like(xy)
@@ -52,7 +52,7 @@ def undistort_detections(rig: CameraRig, camera, xy) -> np.ndarray:
         idx = order[off[c]:off[c + 1]]
         if idx.size == 0:
             continue
-        xn = undistort_points(rig, c, xy[idx], iterations=4)
+        xn = undistort_points(rig, c, xy[idx], iterations=3)
         K = rig.K[c]
         xd = distort(rig.dist[c], xn)
         u = K[0, 0] * xd[:, 0] + K[0, 1] * xd[:, 1] + K[0, 2]

@@ -209,6 +209,48 @@ def marker_positions(skeleton: Skeleton, marker_joints, marker_offsets, rotation
 # ------------------------------------------------------------------------------------------- the kernel
 
 
+def _marker_groups(model: IKModel) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Markers grouped by chains of the skeleton: from each joint carrying markers with no such joint
+    below it, up through the ancestors that have only that one marker-carrying branch; the rest (branch
+    points) alone. Each group: (marker indices, the parameters that move any of them)."""
+    sk = model.skeleton
+    par = sk.parents
+    mj = model.marker_joints
+    carries = np.zeros(sk.n_joints, bool)
+    carries[mj] = True
+    anc = _ancestors(par)
+    below = anc.T  # below[j, i]: i is j or under j
+    branch_of = np.zeros(sk.n_joints, np.int64)  # number of children with markers in their subtree
+    has = (below & carries[None, :]).any(axis=1)
+    for j in range(sk.n_joints):
+        if par[j] >= 0 and has[j]:
+            branch_of[par[j]] += 1
+    assigned = np.full(sk.n_joints, -1)
+    chains = []
+    for j in range(sk.n_joints):
+        if carries[j] and not (below[j] & carries & (np.arange(sk.n_joints) != j)).any():
+            chain = [j]
+            a = par[j]
+            while a >= 0 and branch_of[a] == 1 and assigned[a] < 0:
+                if carries[a]:
+                    chain.append(a)
+                a = par[a]
+            for c in chain:
+                assigned[c] = len(chains)
+            chains.append(chain)
+    for j in range(sk.n_joints):
+        if carries[j] and assigned[j] < 0:
+            assigned[j] = len(chains)
+            chains.append([j])
+    out = []
+    for chain in chains:
+        markers = np.flatnonzero(np.isin(mj, chain))
+        dofs = np.flatnonzero(model.subtree[markers].any(axis=0))
+        out.append((markers, dofs))
+    return out
+
+
+
 def _kernel(model: IKModel, opts: IKOptions, use_smooth: bool):
     """The per-chunk solver: f(q (B,J,4), t (B,P,3), obs (B,M,3), w (B,M), qref, tref, n_iter, lam)."""
     jax = _build(model, opts, use_smooth)
@@ -243,13 +285,11 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     fk_sk = Skeleton(sk.names, sk.parents, np.zeros((sk.n_joints, 3)),
                      tuple(xyz + tuple(c for c in ch if c in ROTATION_CHANNELS) for ch in sk.channels))
     pos_joints = jnp.asarray(sk.position_joints)
-    subtree = jnp.asarray(model.subtree)
     dof_joint = jnp.asarray(model.dof_joint)
     kind = model.dof_kind
     axis = jnp.asarray(model.dof_axis)
     parent_or_self = np.where(sk.parents >= 0, sk.parents, J)  # J: the identity (world) for roots
     dof_parent = jnp.asarray(parent_or_self[model.dof_joint])
-    is_rot = jnp.asarray(kind != KIND_TRANS)
     k_world = jnp.asarray(kind == KIND_WORLD)
     k_own = jnp.asarray(kind == KIND_OWN)
     c2 = float(opts.robust_scale) ** 2
@@ -311,21 +351,49 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     gsel = jnp.asarray(gsel)
     eye = jnp.eye(D)
 
+    # The Jacobian is block sparse: a marker moves only with its ancestors' parameters. Markers are
+    # grouped by chains of the tree (a limb, the head, ...), each group with the parameters of its
+    # deepest joint's ancestors, so J^T W J is a sum of small dense products (about a quarter of the
+    # flops of the full (3M, D) product on a human skeleton), scattered into H.
+    groups = _marker_groups(model)
+    g_rows = max(len(m) for m, _ in groups) if groups else 0
+    g_cols = max(len(c) for _, c in groups) if groups else 0
+    G = len(groups)
+    grp_m = np.full((G, g_rows), model.n_markers, np.int64)  # n_markers: a dummy marker, weight 0
+    grp_d = np.full((G, g_cols), D, np.int64)  # D: a dummy parameter (zero column)
+    for gi, (ms_, ds_) in enumerate(groups):
+        grp_m[gi, :len(ms_)] = ms_
+        grp_d[gi, :len(ds_)] = ds_
+    sub_ext = np.zeros((model.n_markers + 1, D + 1))
+    sub_ext[:model.n_markers, :D] = model.subtree
+    grp_mask = jnp.asarray(sub_ext[grp_m[:, :, None], grp_d[:, None, :]])  # (G, Mg, Dg)
+    grp_rot = jnp.asarray(np.concatenate([kind != KIND_TRANS, [False]])[grp_d])[:, None, :]
+    hi_idx = jnp.asarray(np.broadcast_to(grp_d[:, :, None], (G, g_cols, g_cols)).reshape(-1))
+    hj_idx = jnp.asarray(np.broadcast_to(grp_d[:, None, :], (G, g_cols, g_cols)).reshape(-1))
+    grp_m_j, grp_d_j = jnp.asarray(grp_m), jnp.asarray(grp_d)
+
     def dense_normal_equations(x, r, wi, wp, a):
-        """J^T W J and J^T W r from the (3M, D) Jacobian: axis x lever for rotations, the axis for
-        translations, built component by component so that H is one matrix product."""
-        pivot = wp[dof_joint]
-        lx = x[:, 0:1] - pivot[None, :, 0]
-        ly = x[:, 1:2] - pivot[None, :, 1]
-        lz = x[:, 2:3] - pivot[None, :, 2]
-        ax, ay, az = a[None, :, 0], a[None, :, 1], a[None, :, 2]
-        rr = is_rot[None, :]
-        jx = jnp.where(rr, ay * lz - az * ly, ax)
-        jy = jnp.where(rr, az * lx - ax * lz, ay)
-        jz = jnp.where(rr, ax * ly - ay * lx, az)
-        jm = (jnp.stack([jx, jy, jz], axis=1) * subtree[:, None, :]).reshape(-1, D)  # (3M, D)
-        jw = jm * jnp.repeat(wi, 3)[:, None]
-        return jw.T @ jm, jw.T @ r.reshape(-1)
+        """J^T W J and J^T W r, group by group: axis x lever for rotations, the axis for translations."""
+        pivot = jnp.concatenate([wp[dof_joint], jnp.zeros((1, 3))])[grp_d_j]  # (G, Dg, 3)
+        ag = jnp.concatenate([a, jnp.zeros((1, 3))])[grp_d_j]
+        xg = jnp.concatenate([x, jnp.zeros((1, 3))])[grp_m_j]  # (G, Mg, 3)
+        rg = jnp.concatenate([r, jnp.zeros((1, 3))])[grp_m_j]
+        wg = jnp.concatenate([wi, jnp.zeros(1)])[grp_m_j]
+        lx = xg[:, :, None, 0] - pivot[:, None, :, 0]
+        ly = xg[:, :, None, 1] - pivot[:, None, :, 1]
+        lz = xg[:, :, None, 2] - pivot[:, None, :, 2]
+        ax, ay, az = ag[:, None, :, 0], ag[:, None, :, 1], ag[:, None, :, 2]
+        jx = jnp.where(grp_rot, ay * lz - az * ly, ax)
+        jy = jnp.where(grp_rot, az * lx - ax * lz, ay)
+        jz = jnp.where(grp_rot, ax * ly - ay * lx, az)
+        jm = jnp.stack([jx, jy, jz], axis=2) * grp_mask[:, :, None, :]  # (G, Mg, 3, Dg)
+        jm = jm.reshape(G, -1, g_cols)
+        jw = jm * jnp.repeat(wg, 3, axis=1)[:, :, None]
+        hg = jnp.einsum("gkd,gke->gde", jw, jm)
+        gg = jnp.einsum("gkd,gk->gd", jw, rg.reshape(G, -1))
+        h = jnp.zeros((D + 1, D + 1)).at[hi_idx, hj_idx].add(hg.reshape(-1))[:D, :D]
+        g = jnp.zeros(D + 1).at[grp_d_j.reshape(-1)].add(gg.reshape(-1))[:D]
+        return h, g
 
     def fk(q, t, geom):
         lpos = geom[0].at[pos_joints].set(t) if P else geom[0]

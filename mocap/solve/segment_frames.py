@@ -322,9 +322,17 @@ def _top_down(plan: _Plan, y: np.ndarray, w: np.ndarray):
             informed[:, j] = ok
             continue
         chain = _chain_to_direct(plan, j) if m.size == 0 and plan.axes[j] is None else None
-        if info.any():
+        need = info & ~direct_ok[j] if j in direct_ok else info  # frames the direct frame does not cover
+        if need.all():
             S = _cross_cov(a, yy - pivot[:, None], ww)
             r_new = np.matmul(_solve_block(S, plan.axes[j], r_par, r_par), r_par)
+        elif need.any():
+            r_new = np.array(r_par)
+            rp = r_par[need]
+            S = _cross_cov(a[need], yy[need] - pivot[need, None], ww[need])
+            r_new[need] = np.matmul(_solve_block(S, plan.axes[j], rp, rp), rp)
+        elif info.any():
+            r_new = np.array(r_par)  # every informed frame has a direct frame, set below
         elif chain is not None and chain[0] in direct_ok:
             # A joint without markers above a chain ending in a segment with a direct frame (the lower
             # spine under the chest, the neck under the head): an equal share of the rotation between the

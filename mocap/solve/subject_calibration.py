@@ -6,7 +6,8 @@ Markers in metres, Z-up; the skeleton in any length unit (Z-up), returned in the
 names, hierarchy, channels and end sites (end-site offsets scaled, see below); the marker set's offsets in
 metres.
 
-Method, on up to ``max_frames`` frames spread over the take (and up to 20 of the static trial, if given):
+Method, on up to ``max_frames`` frames of the take and the static trial (if given) pooled, chosen to cover
+every pose they visit (farthest-point sampling of the markers in the pelvis frame):
 
 1. **Functional centres where two segments are tracked.** Where a joint's segment and its parent each carry
    three or more markers, the segment frames from Kabsch fits give the joint centre by SCoRE (Ehrig et al.
@@ -14,25 +15,29 @@ Method, on up to ``max_frames`` frames spread over the take (and up to 20 of the
    and the axis by SARA (Ehrig et al. 2007) for hinges (the centre is then only known along the axis: the
    point of it nearest the skeleton's). That is the starting bone offset (`mocap.solve._calib_functional`).
 2. **Poses.** The initial solution (`mocap.solve.segment_frames`) with that skeleton.
-3. **Poses and bone offsets together by Gauss-Newton** (`mocap.solve._calib_bundle`): per frame the root
-   translation and every joint's rotation (its channels' degrees of freedom), for the take every observed
-   bone offset; residuals every visible marker; analytic derivatives; the per-frame pose blocks eliminated
-   by a Schur complement, so the normal equations are as small as the geometry. This is SCoRE / SARA
-   generalised to whole chains (a joint centre is the point that the offsets of both segments meet at), so
-   it also calibrates segments with one or two markers (a thigh between pelvis and shank) and chains
-   through joints without markers (a neck). A Tikhonov term ``regularisation |o - o_given|^2`` pulls the
-   offsets towards the given ones; its default 0.01 is (1 mm marker noise / 1 cm prior uncertainty of a
-   bone)^2, so it only decides what the frames do not (the position of a hinge's centre along its axis,
-   the split of a chain whose joints always move together).
+3. **Poses and bone offsets together by Levenberg-Marquardt** (`mocap.solve._calib_bundle`): per frame the
+   root translation and every joint's rotation (its channels' degrees of freedom), for the take every observed
+   bone offset; residuals every visible marker; analytic derivatives; the per-frame pose blocks eliminated by
+   a Schur complement, so the normal equations are as small as the geometry. This is SCoRE / SARA generalised
+   to whole chains (a joint centre is the point that the offsets of both segments meet at), so it also
+   calibrates segments with one or two markers (a thigh between pelvis and shank) and chains through joints
+   without markers (a neck). A Tikhonov term ``regularisation |o - o_given|^2`` pulls the offsets towards the
+   given ones; its default 0.01 is (1 mm marker noise / 1 cm prior uncertainty of a bone)^2, so it only
+   decides what the frames do not (the position of a hinge's centre along its axis, the split of a chain whose
+   joints always move together). After the first third of the iterations, a ball joint under a segment with
+   two or more markers whose parent carries two or more (the ankle under the heel and toe markers) is
+   restarted from an algebraic sphere fit of its markers in the parent's frame (`sphere_centre`): from a far
+   start the first poses roll a two-marker foot to make up for a wrong shank, and the descent then crawls or
+   stops in the mirrored solution.
 4. **Marker offsets** (``fit_markers``): each marker's mean position in its segment's frame over the
    frames, the poses fixed (least squares per marker).
 
-Bones whose subtree carries no marker (a toe joint without toe markers) cannot be observed: they are
-scaled by their parent bone's length ratio; end sites by their joint's own bone ratio. Joints between two
-segments that always move together (in the synthetic takes the three spine joints share their angles)
-are only weakly determined: their sum is, the split between them is left to the noise and the prior (see
-docs/solving.md). A pair of markers straddling a joint (medial and lateral) needs no special case: the
-joint centre is fitted from both.
+Bones whose subtree carries no marker (a toe joint without toe markers) cannot be observed: they are scaled by
+the median length ratio of the observed bones; end sites by their joint's own bone ratio. Joints between two
+segments that always move together (in the synthetic takes the three spine joints share their angles) are only
+weakly determined: their sum is, the split between them is left to the noise and the prior (see
+docs/solving.md). A pair of markers straddling a joint (medial and lateral) needs no special case: the joint
+centre is fitted from both.
 """
 
 from __future__ import annotations
@@ -203,15 +208,18 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
     plan = _make_plan(sk_m, markerset)
     parents = sk_m.parents
     n = sk_m.n_joints
-    idx = select_frames(markers, max_frames, features=_pose_features(markers, markerset, plan))
+    # The take and the static trial (if any) pooled: one static pose adds about one frame to the
+    # selection, a range-of-motion trial given as the static adds all the poses it visits.
+    pool = _subset(markers, np.arange(markers.n_frames), markerset.names)
+    n_take = pool.n_frames
+    if static is not None and static.n_frames:
+        extra = _subset(static, np.arange(static.n_frames), markerset.names)
+        pool = Markers(pool.names, np.concatenate([pool.positions, extra.positions]), pool.rate)
+    idx = select_frames(pool, max_frames, features=_pose_features(pool, markerset, plan))
     if idx.size < 2:
         raise ValueError("subject calibration needs at least two frames with half of the markers visible")
-    data = _subset(markers, idx, markerset.names)
-    if static is not None:
-        sidx = select_frames(static, 20)
-        if sidx.size:
-            s = _subset(static, sidx, markerset.names)
-            data = Markers(data.names, np.concatenate([data.positions, s.positions]), data.rate)
+    data = Markers(pool.names, pool.positions[idx], pool.rate)
+    n_static = int(np.sum(idx >= n_take))
     y, vis = observed_markers(data, markerset)
     w = vis * plan.mweight
     pos_joints = set(sk_m.position_joints.tolist())
@@ -323,7 +331,7 @@ def fit_subject(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, s
     moved = np.linalg.norm(moff - markerset.offsets, axis=1)
     report = {
         "frames": int(y.shape[0]),
-        "static_frames": int(y.shape[0] - idx.size),
+        "static_frames": n_static,
         "iterations": len(costs) - 1,
         "fit_markers": bool(fit_markers),
         "marker_rms_mm_before": round(1e3 * rms_history[0], 4),

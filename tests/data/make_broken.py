@@ -1,3 +1,4 @@
+# ruff: noqa: E501  (the case tables: one case per line)
 """Generate the corpus of broken (and a few valid-but-awkward) input files for the hardening tests.
 
     python tests/data/make_broken.py [--out DIR]        (default: tests/data/broken)
@@ -376,7 +377,7 @@ def _trc_cases() -> list[Case]:
         return b"\n".join(ls)
 
     vals = lines[2].split(b"\t")
-    rate, nf, nm = vals[0], vals[2], vals[3]
+    rate = vals[0]
 
     def h3(k, new):
         v = list(vals)
@@ -418,7 +419,7 @@ def _trc_cases() -> list[Case]:
         ("cell_1e308", row(0, 3, b"1e308"), "any", "1e308 in a cell (finite, huge)"),
         ("time_empty", row(0, 1, b""), e, "empty Time cell"),
         ("frame_float", row(0, 0, b"1.5"), e, "Frame# not whole"),
-        ("frame_huge", row(0, 0, b"1e30"), "any", "Frame# 1e30"),
+        ("frame_huge", row(0, 0, b"1e30"), e, "Frame# 1e30 (beyond 2^53)"),
         ("frame_nan", row(0, 0, b"nan"), e, "Frame# NaN"),
         ("row_extra", row(0, 8, b"1\t2\t3"), e, "more cells than the header's columns"),
         ("row_control", row(0, 3, b"1\x002"), e, "a NUL byte inside a cell"),
@@ -665,7 +666,7 @@ def _npy(a) -> bytes:
 
 
 def _npy_lying_header() -> bytes:
-    header = "{'descr': '<i8', 'fortran_order': False, 'shape': (%d,), }" % HUGE_FRAMES
+    header = f"{{'descr': '<i8', 'fortran_order': False, 'shape': ({HUGE_FRAMES},), }}"
     header = header + " " * (-(len(header) + 11) % 64) + "\n"
     return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode("latin-1") + b"\0" * 64
 
