@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     if args.quick:
         return 0
     body = [f"`bench/bench_calibrate.py`: {machine()}; "
-            f"{versions('numpy', 'scipy', 'opencv-python', 'aniposelib')}.",
+            f"{versions('numpy', 'scipy', 'opencv-python', 'opencv-contrib-python', 'aniposelib')}.",
             "",
             f"Same detections for both tools: a `{BOARD}` checkerboard waved through a 4 x 4 x 2 m volume "
             "(`board_wave_poses`) in front of a `make_rig` rig, every corner of complete views projected "

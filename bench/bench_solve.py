@@ -46,10 +46,11 @@ def make_take(duration: float, seed: int = 0):
 
 def _compile_probe(cache: str, duration: float) -> dict:
     """Run one solve in a subprocess with ``cache`` as the persistent compilation cache."""
-    code = ("import json,sys; sys.path.insert(0, %r); from bench.bench_solve import make_take; "
-            "from mocap.solve import solve; sk, ms, motion, take, tr = make_take(%r); r = solve(take, sk, ms); "
-            "print(json.dumps({'compile_s': r.report['compile_s'], 'solve_s': r.report['solve_s']}))"
-            % (str(ROOT), duration))
+    code = "; ".join([
+        "import json, sys", f"sys.path.insert(0, {str(ROOT)!r})", "from bench.bench_solve import make_take",
+        "from mocap.solve import solve", f"sk, ms, motion, take, tr = make_take({duration!r})",
+        "r = solve(take, sk, ms)",
+        "print(json.dumps({'compile_s': r.report['compile_s'], 'solve_s': r.report['solve_s']}))"])
     env = dict(os.environ, MOCAP_JAX_CACHE=cache)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -72,8 +73,8 @@ def opensim_ik(sk, ms, take, workdir: Path):
         bodies.append(body)
         p = sk.parents[j]
         if p < 0:
-            joint = osim.FreeJoint(name + "_joint", model.getGround(), osim.Vec3(*sk.offsets[j]), osim.Vec3(0),
-                                   body, osim.Vec3(0), osim.Vec3(0))
+            joint = osim.FreeJoint(name + "_joint", model.getGround(), osim.Vec3(*sk.offsets[j]),
+                                   osim.Vec3(0), body, osim.Vec3(0), osim.Vec3(0))
         else:
             joint = osim.BallJoint(name + "_joint", bodies[p], osim.Vec3(*sk.offsets[j]), osim.Vec3(0),
                                    body, osim.Vec3(0), osim.Vec3(0))
@@ -148,18 +149,22 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as cache:
         cold = _compile_probe(cache, args.duration)
         warm = _compile_probe(cache, args.duration)
-    res = solve(take, sk, ms)  # compiles (or loads) in this process
-    solve_s = median_time(lambda: solve(take, sk, ms), args.repeats)
-    last = solve(take, sk, ms)
-    ik_s = last.report["solve_s"]
+    solve(take, sk, ms)  # compiles (or loads) in this process
+    per_frame = SolveOptions(smooth_window=0)
+    solve(take, sk, ms, options=per_frame)
     truth_world = motion.world_positions()
-    err = np.linalg.norm(last.motion.world_positions() - truth_world, axis=-1).mean()
-    smooth = solve(take, sk, ms, options=SolveOptions(smooth_window=15))
-    err_s = np.linalg.norm(smooth.motion.world_positions() - truth_world, axis=-1).mean()
     noise = float(np.sqrt(np.mean(np.sum((take.positions - truth.positions) ** 2, axis=-1))))
-    rows = [("mocap solve (IK only)", F / ik_s, last.report["marker_rms_m"], err),
-            ("mocap solve (whole call)", F / solve_s, last.report["marker_rms_m"], err),
-            ("mocap solve, smooth_window=15", F / smooth.report["solve_s"], smooth.report["marker_rms_m"], err_s)]
+    rows = []
+    reports = {}
+    for label, opts in (("mocap solve, defaults (per-frame IK + temporal pass)", None),
+                        ("mocap solve, smooth_window=0 (per-frame IK only)", per_frame)):
+        wall = median_time(lambda o=opts: solve(take, sk, ms, options=o), args.repeats)
+        last = solve(take, sk, ms, options=opts)
+        err = np.linalg.norm(last.motion.world_positions() - truth_world, axis=-1).mean()
+        rows.append((label + ": IK", F / last.report["solve_s"], last.report["marker_rms_m"], err))
+        rows.append((label + ": whole call", F / wall, last.report["marker_rms_m"], err))
+        reports[label] = (last.report, wall)
+    last, solve_s = reports["mocap solve, smooth_window=0 (per-frame IK only)"]
     ratio = None
     if not args.no_opensim:
         with tempfile.TemporaryDirectory() as d:
@@ -167,6 +172,7 @@ def main(argv=None) -> int:
         os_err = np.linalg.norm(os_world - truth_world[: os_world.shape[0]], axis=-1).mean()
         rows.append(("OpenSim InverseKinematicsTool (ball joints)", os_world.shape[0] / os_s, os_rms, os_err))
         ratio = (F / solve_s) / (os_world.shape[0] / os_s)
+    last = reports["mocap solve, smooth_window=0 (per-frame IK only)"][0]
     lines = [
         f"Machine: {machine()}; {versions('numpy', 'jax', 'jaxlib', 'opensim')}.",
         f"Take: the built-in subject walking, {F} frames at 120 fps, {len(ms)} markers, 1 mm noise per axis "
@@ -185,11 +191,10 @@ def main(argv=None) -> int:
               f"from the cache; iterations per frame mean {last.report['iterations']['mean']:.2f}, max "
               f"{last.report['iterations']['max']}."]
     if ratio is not None:
-        lines.append(f"Ratio (mocap whole call / OpenSim frames per second): {ratio:.1f}x.")
+        lines.append(f"Ratio (mocap per-frame IK, whole call / OpenSim frames per second): {ratio:.1f}x.")
     print("\n".join(lines))
     if not args.no_write:
         write_section(ROOT / "docs" / "benchmarks.md", "## Solving: IK (bench/bench_solve.py)", lines)
-    del res
     return 0
 
 

@@ -23,6 +23,7 @@ import random
 import re
 import select
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -62,6 +63,7 @@ def worker(reader: str, seed: int, deadline: float, crash_dir: Path, current: Pa
     rng = random.Random(seed)
     execs = failures = 0
     shapes: set[str] = set()
+    kinds: dict[str, int] = {}  # failure signature (exception type, innermost mocap frame) -> count
     last = time.time()
     scratch = Path(tempfile.mkdtemp(prefix=f"fuzz-{reader}-"))
     try:
@@ -82,9 +84,11 @@ def worker(reader: str, seed: int, deadline: float, crash_dir: Path, current: Pa
                     shapes.add(s)
                     if len(pool) < 2000:
                         pool.append(data)
-            except Exception:
+            except Exception as e:
                 failures += 1
-                if failures <= 200:
+                sig = _signature(e)
+                kinds[sig] = kinds.get(sig, 0) + 1
+                if kinds[sig] <= 5:
                     _save(crash_dir, f"exception-{failures}", data, traceback.format_exc())
             execs += 1
             now = time.time()
@@ -93,7 +97,17 @@ def worker(reader: str, seed: int, deadline: float, crash_dir: Path, current: Pa
                 last = now
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    print(json.dumps({"execs": execs, "failures": failures, "shapes": len(shapes), "done": True}), flush=True)
+    print(json.dumps({"execs": execs, "failures": failures, "shapes": len(shapes), "kinds": kinds,
+                      "done": True}), flush=True)
+
+
+def _signature(e: BaseException) -> str:
+    """'ExceptionType at file:line' of the innermost frame inside mocap/ (else the innermost)."""
+    frames = traceback.extract_tb(e.__traceback__)
+    ours = [f for f in frames if "/mocap/" in f.filename] or frames
+    f = ours[-1] if ours else None
+    where = f"{Path(f.filename).name}:{f.lineno}" if f else "?"
+    return f"{type(e).__name__} at {where}"
 
 
 def _save(crash_dir: Path, stem: str, data: bytes, text: str) -> None:
@@ -107,7 +121,7 @@ def run_reader(reader: str, minutes: float, seed: int, crash_root: Path) -> dict
     crash_dir = crash_root / reader
     end = time.time() + 60.0 * minutes
     totals = {"reader": reader, "execs": 0, "failures": 0, "crashes": 0, "hangs": 0, "shapes": 0,
-              "seconds": 0.0, "seed": seed}
+              "seconds": 0.0, "seed": seed, "kinds": {}}
     t0 = time.time()
     child_seed = seed
     work = Path(tempfile.mkdtemp(prefix="fuzz-work-"))
@@ -120,19 +134,25 @@ def run_reader(reader: str, minutes: float, seed: int, crash_root: Path) -> dict
             last = {"execs": 0, "failures": 0, "shapes": 0}
             seen = time.time()
             hung = False
-            while True:
-                r, _, _ = select.select([p.stdout], [], [], 1.0)
-                if r:
-                    line = p.stdout.readline()
-                    if not line:
+            try:
+                while True:
+                    r, _, _ = select.select([p.stdout], [], [], 1.0)
+                    if r:
+                        line = p.stdout.readline()
+                        if not line:
+                            break
+                        last = json.loads(line)
+                        seen = time.time()
+                    elif time.time() - seen > HANG_SECONDS + 2.0:
+                        hung = True
+                        p.kill()
                         break
-                    last = json.loads(line)
-                    seen = time.time()
-                elif time.time() - seen > HANG_SECONDS + 2.0:
-                    hung = True
+            finally:
+                if p.poll() is None and not hung:  # interrupted: take the worker down too
                     p.kill()
-                    break
             rc = p.wait()
+            for k, n in last.get("kinds", {}).items():
+                totals["kinds"][k] = totals["kinds"].get(k, 0) + n
             for k in ("execs", "failures"):
                 totals[k] += last[k]
             totals["shapes"] = max(totals["shapes"], last.get("shapes", 0))
@@ -165,6 +185,7 @@ def main(argv=None) -> int:
     if a.worker:
         worker(a.worker, a.seed, a.deadline, Path(a.crashes), Path(a.current))
         return 0
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     mb = _make_broken()
     readers = list(mb.READERS) if a.reader == "all" else a.reader.split(",")
     for r in readers:
@@ -178,6 +199,8 @@ def main(argv=None) -> int:
         rate = t["execs"] / t["seconds"] if t["seconds"] else 0.0
         print(f"{r:<12} {t['execs']:>9} {rate:>7.0f} {t['failures']:>8} {t['crashes']:>7} {t['hangs']:>5} "
               f"{t['shapes']:>8} {t['seconds']:>7}", flush=True)
+        for k, n in sorted(t["kinds"].items(), key=lambda kv: -kv[1]):
+            print(f"{'':<12} {n:>9} x {k}", flush=True)
         if a.json:
             with open(a.json, "a", encoding="utf-8") as f:
                 f.write(json.dumps(t) + "\n")

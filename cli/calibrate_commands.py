@@ -23,7 +23,8 @@ def register(sub) -> None:
                     "With a session folder, every input comes from its session.toml. "
                     "See docs/calibration.md.")
     p.add_argument("input", nargs="?", metavar="IMAGES_DIR|SESSION",
-                   help="folder of per-camera image folders (or videos), or a session folder")
+                   help="folder of per-camera image folders (or videos), or a session folder (omit it for a "
+                        "wand alone, with --intrinsics)")
     p.add_argument("-o", "--output", metavar="FILE", help="calibration TOML to write (default for a session: "
                                                           "SESSION/output/calibration.toml)")
     p.add_argument("--board", metavar="SPEC", help="checkerboard:COLSxROWS:SQUARE or "
@@ -66,17 +67,17 @@ def _spacing(text: str):
 def run_calibrate(args) -> int:
     if args.check:
         return _check(args)
-    if args.input is None:
+    if args.input is None and not (args.wand and args.intrinsics):
         raise UsageError("mocap calibrate: give IMAGES_DIR (with --board) or a SESSION folder, "
-                         "or --check FILE")
+                         "or --wand with --intrinsics (no board), or --check FILE")
     from dataclasses import replace
 
     from mocap.calibrate import CalibrateOptions, calibrate, calibrate_session
     from mocap.io.atomic import check_output_path
     from mocap.io.calibration_toml import write_calibration
 
-    src = Path(args.input)
-    session = (src / "session.toml").is_file()
+    src = Path(args.input) if args.input is not None else None
+    session = src is not None and (src / "session.toml").is_file()
     kw = {"progress": not args.no_progress and sys.stderr.isatty()}
     if args.distortion is not None:
         kw["distortion"] = args.distortion
@@ -97,7 +98,7 @@ def run_calibrate(args) -> int:
     else:
         if not args.output:
             raise UsageError("mocap calibrate: -o/--output FILE is required (or give a session folder)")
-        if not args.board:
+        if not args.board and src is not None:
             raise UsageError("mocap calibrate: --board SPEC is required with an image folder")
         out = Path(args.output)
     check_output_path(out, overwrite=args.force)  # fail before the work
@@ -127,12 +128,12 @@ def _f(v, fmt=".3f"):
 
 def format_report(report: dict) -> str:
     """The text report: one line per camera, then the overall figures."""
-    lines = [f"{'camera':<10} {'images':>6} {'views':>5} {'used':>5} {'skipped':<22} {'intr px':>7} "
+    lines = [f"{'camera':<10} {'images':>6} {'views':>5} {'used':>5} {'skipped':<32} {'intr px':>7} "
              f"{'board px':>8} {'wand px':>7} {'rms px':>7} {'fx':>9}"]
     for c in report["cameras"]:
         sk = ", ".join(f"{k} {v}" for k, v in c.get("skipped", {}).items()) or "-"
         lines.append(f"{c['name']:<10} {c['images']:>6} {c['views_detected']:>5} {c['views_used']:>5} "
-                     f"{sk:<22} {_f(c.get('intrinsics_rms_px')):>7} {_f(c.get('board_rms_px')):>8} "
+                     f"{sk:<32} {_f(c.get('intrinsics_rms_px')):>7} {_f(c.get('board_rms_px')):>8} "
                      f"{_f(c.get('wand_rms_px')):>7} {_f(c.get('rms_px')):>7} {c['fx']:>9.2f}")
         if c.get("unreadable"):
             lines.append(f"  unreadable: {', '.join(c['unreadable'])}")

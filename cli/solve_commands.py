@@ -17,7 +17,8 @@ def register(sub) -> None:
                                    "frame (initial solution from segment frames, then batched "
                                    "Levenberg-Marquardt IK) and write the motion as BVH in the skeleton's "
                                    "channel layout. Markers in the file but not in the marker set are "
-                                   "ignored with a warning; frames that do not converge are kept and flagged.")
+                                   "ignored with a warning; frames that do not converge are kept and "
+                                   "flagged.")
     p.add_argument("markers", help="labelled marker file (.trc or .c3d); its units come from its header")
     p.add_argument("--skeleton", required=True, help="BVH file whose hierarchy is the skeleton (rest pose = "
                                                      "zero rotations)")
@@ -33,8 +34,9 @@ def register(sub) -> None:
                         "calibrated skeleton and marker set are written next to the output")
     p.add_argument("--static", help="static / range-of-motion trial (.trc or .c3d) for --fit-skeleton")
     p.add_argument("--angles-csv", help="also write the joint angles (degrees, the BVH channels) as CSV")
-    p.add_argument("--smooth-window", type=int, default=0,
-                   help="frames of the temporal prior (a second pass towards a smoothed pose; 0: off)")
+    p.add_argument("--smooth-window", type=int, default=15,
+                   help="frames of the temporal prior (a second pass towards a smoothed pose; default 15, "
+                        "0: off, a single per-frame pass)")
     p.add_argument("--robust-scale", type=float, default=0.03,
                    help="Cauchy scale of the marker residuals, metres (default 0.03)")
     p.add_argument("--joint-limits", choices=("auto", "none"), default="auto",
@@ -151,8 +153,8 @@ def run_solve(args) -> int:
             print(f"warning: {w}", file=sys.stderr)
         rms = rep["marker_rms_m"]
         fps = rep["frames_per_s"]
-        print(f"solved {rep['frames']} frames, {rep['markers']} markers, {rep['degrees_of_freedom']} degrees of "
-              f"freedom: marker RMS {rms * 1000 if rms is not None else float('nan'):.2f} mm, max "
+        print(f"solved {rep['frames']} frames, {rep['markers']} markers, {rep['degrees_of_freedom']} "
+              f"degrees of freedom: marker RMS {rms * 1000 if rms is not None else float('nan'):.2f} mm, max "
               f"{(rep['marker_max_m'] or np.nan) * 1000:.2f} mm; {len(rep['frames_flagged'])} frame(s) "
               f"flagged; iterations mean {rep['iterations']['mean']:.1f} max {rep['iterations']['max']}; "
               f"compile {rep['compile_s']:.2f} s, solve {rep['solve_s']:.2f} s"

@@ -129,12 +129,26 @@ def test_failed_write_leaves_nothing(tmp_path):
     """An exception during the write (disk full, simulated) removes the temporary file."""
     from unittest import mock
 
+    from mocap.errors import MocapError
     from mocap.io.atomic import write_bytes_atomic
 
     out = tmp_path / "x.bvh"
     out.write_bytes(OLD)
     with mock.patch("mocap.io.atomic.os.fsync", side_effect=OSError(28, "No space left on device")):
-        with pytest.raises(OSError):
+        with pytest.raises(MocapError, match=r"x\.bvh: cannot write \(No space left on device\)"):
             write_bytes_atomic(out, b"new" * 1000)
     assert out.read_bytes() == OLD
     assert _leftovers(tmp_path, {"x.bvh"}) == []
+
+
+def test_unwritable_folder_is_one_line(tmp_path, capsys):
+    """An output whose folder is a file: exit 1, one line naming the output, no traceback."""
+    from cli.main import main
+
+    inp = tmp_path / "in.bvh"
+    _big_bvh(inp, 1)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc = main(["convert", str(inp), str(blocker / "out.bvh")])
+    err = capsys.readouterr().err
+    assert rc == 1 and len(err.splitlines()) == 1 and "out.bvh" in err and "internal error" not in err, err

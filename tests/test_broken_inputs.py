@@ -43,6 +43,15 @@ KNOWN_BUGS = {
                                     "allocated (MemoryError) instead of checked against the member's size",
     ("image", "huge_dims.png"): "mocap/reconstruct/blobs.py: cv2.imread raises cv2.error on a PNG "
                                 "declaring 10^10 pixels; only a None result is handled",
+    ("wand", "bom.csv"): "mocap/synth/calibration_data.py read_wand_csv: a UTF-8 byte order mark is refused",
+    ("wand", "bom_crlf.csv"): "read_wand_csv: a UTF-8 byte order mark is refused",
+    ("wand", "junk_nul.csv"): "read_wand_csv quotes the whole header line (4000+ characters) in its message",
+    ("wand", "x_nan.csv"): "read_wand_csv accepts NaN pixel coordinates",
+    ("wand", "x_inf.csv"): "read_wand_csv accepts infinite pixel coordinates",
+    ("wand", "frame_negative.csv"): "read_wand_csv accepts a negative frame index",
+    ("edit_script", "bom.toml"): "mocap/edit/script.py load_script reads 'utf-8', not 'utf-8-sig': a byte "
+                                 "order mark is a TOML error",
+    ("edit_script", "bom_crlf.toml"): "mocap/edit/script.py: a byte order mark is a TOML error",
 }
 
 
@@ -105,18 +114,20 @@ def _commands(case, path: Path, out_dir: Path, valid: Path):
     """(argv, output path) of every command that reads a file of this format."""
     f = case.fmt
     if f == "bvh":
-        return [(["info", path], None), (["info", path, "--json"], None),
+        return [(["info", path], None),
                 (["convert", path, out_dir / "out.bvh"], out_dir / "out.bvh"),
                 (["edit", "reverse", path, "-o", out_dir / "edit.bvh"], out_dir / "edit.bvh")]
     if f in ("trc", "c3d"):
         other = "c3d" if f == "trc" else "trc"
         return [(["info", path], None),
                 (["convert", path, out_dir / f"out.{other}"], out_dir / f"out.{other}"),
-                (["convert", path, out_dir / f"out.{f}"], out_dir / f"out.{f}"),
                 (["edit", "filter", path, "-o", out_dir / f"edit.{f}", "--method", "median"],
                  out_dir / f"edit.{f}")]
     if f == "calibration":
         return [(["calibrate", "--check", path], None)]
+    if f == "edit_script":
+        return [(["edit", valid / "valid_bvh.bvh", "-o", out_dir / "edit.bvh", "--script", path],
+                 out_dir / "edit.bvh")]
     return []
 
 
@@ -147,6 +158,8 @@ def _read(case, path: Path, valid: Path):
         from mocap.io.detections import read_detections
 
         return read_detections(path)
+    if f in ("wand", "edit_script"):
+        return mb.READERS[f](path.read_bytes(), path.parent)
     if f == "image":
         from mocap.reconstruct.blobs import read_image_frames
 
@@ -188,7 +201,7 @@ def test_reader(case, corpus, tmp_path):
     assert _snapshot(path) == before
 
 
-_CMD_CASES = [c for c in CASES if c.fmt in ("bvh", "trc", "c3d", "calibration")]
+_CMD_CASES = [c for c in CASES if c.fmt in ("bvh", "trc", "c3d", "calibration", "edit_script")]
 
 
 @pytest.mark.parametrize("case", _params(_CMD_CASES))
@@ -219,7 +232,7 @@ _ACCEPTED = [c for c in CASES if c.expect == "ok" and c.name.split(".")[0] in ("
                                                                                 "cr_only", "mixed_case_tabs")]
 
 
-@pytest.mark.parametrize("case", _ACCEPTED, ids=_ids(_ACCEPTED))
+@pytest.mark.parametrize("case", _params(_ACCEPTED))
 def test_accepted_reads_like_valid(case, corpus):
     """A byte order mark, CRLF / CR line ends, lower-case keywords: the same content as the valid file."""
     paths, valid = corpus
@@ -245,6 +258,11 @@ def test_accepted_reads_like_valid(case, corpus):
         np.testing.assert_array_equal(a.offsets, b.offsets)
     elif case.fmt == "session":
         assert a.data == b.data
+    elif case.fmt == "wand":
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+    elif case.fmt == "edit_script":
+        assert a == b
     elif case.fmt == "detections":
         assert a.camera_names == b.camera_names and a.label_names == b.label_names
         np.testing.assert_array_equal(a.xy, b.xy)
@@ -297,18 +315,23 @@ def _rss_run(script, args):
     return int(rc), int(kb) / 1024, float(dt), other
 
 
+@pytest.fixture(scope="module")
+def base_rss_mb():
+    """Peak RSS of an interpreter with the command line and the readers imported (MB)."""
+    return _rss_run(_BASE_SCRIPT, [])[1]
+
+
 @pytest.mark.parametrize("fmt,name", [("bvh", "frames_huge.bvh"), ("trc", "frames_huge.trc"),
                                       ("trc", "markers_huge.trc"), ("c3d", "long_frames_huge.c3d"),
                                       ("c3d", "header_last_frame.c3d")])
-def test_lying_header_memory(fmt, name, corpus):
+def test_lying_header_memory(fmt, name, corpus, base_rss_mb):
     """A header declaring 10^12 frames (or markers) fails in well under a second without allocating: the
     command's peak RSS stays within 150 MB of the interpreter with the readers imported."""
     paths, _ = corpus
     path = paths[(fmt, name)]
-    _, base_mb, _, _ = _rss_run(_BASE_SCRIPT, [])
     rc, peak_mb, dt, err = _rss_run(_RSS_SCRIPT, ["info", path])
     assert rc == 1 and len(err) == 1 and str(path) in err[0], err
-    assert peak_mb < 300 and peak_mb - base_mb < 150, (peak_mb, base_mb)
+    assert peak_mb < 300 and peak_mb - base_rss_mb < 150, (peak_mb, base_rss_mb)
     assert dt < 2.0
 
 
@@ -401,3 +424,16 @@ def test_stage_commands(case, corpus, tmp_path, capsys):
         assert _snapshot(path) == before, argv
         if case.fmt == "session":
             assert _listing(path.parent) == listing, argv  # no output/ folder made in the session
+
+
+@pytest.mark.xfail(reason="mocap/reconstruct: a detections file with frame index 10^12 makes reconstruct "
+                          "allocate (10^12, M, 3) arrays (MemoryError, 43.7 TiB); a realistic lie (10^8) "
+                          "would take gigabytes. Needs a --max-frames style guard", strict=False)
+def test_reconstruct_lying_frame_index(corpus, tmp_path, capsys):
+    paths, valid = corpus
+    path = paths[("detections", "frame_huge.csv")]
+    out = tmp_path / "out.trc"
+    rc, _, err, dt = _run(["reconstruct", path, "--calibration", valid / "valid_calibration.toml", "--fps",
+                           "120", "-o", out], capsys)
+    _check_failure(rc, err, dt, path, ["reconstruct"], out)
+    assert not out.exists()

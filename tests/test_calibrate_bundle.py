@@ -64,6 +64,23 @@ def _jax_board(cams, poses, obs):
         np.asarray(jp)
 
 
+def test_board_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(6)
+    cams, poses, b, *_ = _random_problem(rng)
+    _, Jc, Jp = board_residuals(cams, poses, b, jac=True)
+    for j in range(15):
+        d = np.zeros_like(cams)
+        d[:, j] = 1e-6 * max(1.0, np.abs(cams[:, j]).max() * 1e-3)
+        num = (board_residuals(cams + d, poses, b) - board_residuals(cams - d, poses, b)) / (2 * d[0, j])
+        np.testing.assert_allclose(Jc[:, :, j], num, rtol=1e-4, atol=1e-4 * np.abs(num).max() + 1e-7)
+    for j in range(6):
+        d = np.zeros_like(poses)
+        d[:, j] = 1e-6
+        num = (board_residuals(cams, poses + d, b) - board_residuals(cams, poses - d, b)) / 2e-6
+        np.testing.assert_allclose(Jp[:, :, j], num, rtol=1e-4, atol=1e-4 * np.abs(num).max() + 1e-7)
+
+
+@pytest.mark.slow  # compiling the JAX reference takes 10-50 s on the shared machine
 def test_board_jacobian_matches_jax_autodiff():
     rng = np.random.default_rng(1)
     cams, poses, b, *_ = _random_problem(rng)

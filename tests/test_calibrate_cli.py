@@ -65,22 +65,27 @@ def test_videos_one_per_camera(session, tmp_path):
     from mocap.calibrate import CalibrateOptions, calibrate
 
     images = session / "calibration" / "images"
-    counts = {}
     for cam in sorted(p.name for p in images.iterdir()):
-        vw = cv2.VideoWriter(str(tmp_path / f"{cam}.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (1280, 720), False)
+        vw = cv2.VideoWriter(str(tmp_path / f"{cam}.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (1280, 720),
+                             False)
         assert vw.isOpened()
-        counts[cam] = 0
+        vw.set(cv2.VIDEOWRITER_PROP_QUALITY, 100)
         for k in range(16):
             p = images / cam / f"{k:04d}.png"
-            img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.exists() else np.full((720, 1280), 110, np.uint8)
-            counts[cam] += p.exists()
+            img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.exists() else np.full((720, 1280), 110,
+                                                                                     np.uint8)
             vw.write(img)
         vw.release()
-    r = calibrate(tmp_path, "charuco:7x5:0.16:0.12:DICT_4X4_50", intrinsics_only=True,
-                  options=CalibrateOptions(workers=1, min_views=3))
+    from mocap.calibrate.boards import parse_board
+    from mocap.calibrate.detect import detect_all
+
+    spec = "charuco:7x5:0.16:0.12:DICT_4X4_50"
+    from_images = detect_all(images, parse_board(spec), workers=1)
+    r = calibrate(tmp_path, spec, intrinsics_only=True, options=CalibrateOptions(workers=1, min_views=3))
     for c in r.report["cameras"]:
         assert c["images"] == 16  # every frame sampled (fewer than video_frames)
-        assert c["views_detected"] >= counts[c["name"]] - 2
+        # JPEG-compressed frames: at most one view lost to the compression
+        assert c["views_detected"] >= len(from_images[c["name"]].views) - 1
     truth, _ = read_calibration(session / "truth" / "calibration.toml")
     assert np.abs(r.rig.K[:, 0, 0] / truth.K[:, 0, 0] - 1).max() < 0.05
 

@@ -91,7 +91,7 @@ def test_checkerboard_reversed_corner_order(scene):
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.1])
-def test_wand_alone_with_nominal_intrinsics(tmp_path, noise):
+def test_wand_alone_with_nominal_intrinsics(tmp_path, noise, capsys):
     from mocap.cameras import CameraRig
     from mocap.io.calibration_toml import write_calibration
     from mocap.synth.calibration_data import wand_detections, wand_wave, write_wand_csv
@@ -107,8 +107,22 @@ def test_wand_alone_with_nominal_intrinsics(tmp_path, noise):
     K[:, 1, 1] *= 1.03
     nominal = CameraRig(rig.names, rig.sizes, K, rig.dist, np.zeros((4, 3)), np.zeros((4, 3)))
     write_calibration(tmp_path / "nominal.toml", nominal)
-    r = calibrate(None, None, wand=tmp_path / "wand.csv", wand_spacing=spacing,
-                  intrinsics=tmp_path / "nominal.toml")
+    if noise == 0:
+        r = calibrate(None, None, wand=tmp_path / "wand.csv", wand_spacing=spacing,
+                      intrinsics=tmp_path / "nominal.toml")
+    else:  # through the command line
+        import json
+
+        from cli.main import main
+
+        out = tmp_path / "cal.toml"
+        assert main(["calibrate", "--wand", str(tmp_path / "wand.csv"), "--wand-spacing", "0,0.2,0.5",
+                     "--intrinsics", str(tmp_path / "nominal.toml"), "-o", str(out), "--json"]) == 0
+        from types import SimpleNamespace
+
+        from mocap.io.calibration_toml import read_calibration
+
+        r = SimpleNamespace(rig=read_calibration(out)[0], report=json.loads(capsys.readouterr().out))
     assert r.report["initialised_from"] == "wand" and r.report["wand_frames"] > 200
     assert r.report["wand_rms_px"] < 1.2 * np.sqrt(2) * noise + 1e-4  # the CSV has 4 decimals
     # scale from the wand: the distances between camera centres (7-12 m here)

@@ -27,10 +27,12 @@ if mb is None:
 VALID = mb.valid_files()
 # Examples per reader: the fast in-memory parsers get more.
 EXAMPLES = {"bvh": 200, "trc": 200, "c3d": 200, "markerset": 200, "calibration": 150, "session": 100,
-            "detections": 150, "npz": 100, "image": 60}
+            "detections": 150, "npz": 100, "image": 60, "wand": 150, "edit_script": 150}
 # Crashes found in modules owned elsewhere, reported in docs/reliability.md: those readers still run (so a
 # fix is noticed) but the listed exception types are tolerated.
-TOLERATED = {"npz": (EOFError, MemoryError), "calibration": (ValueError,), "image": (Exception,)}
+TOLERATED = {"npz": [(EOFError, "No data left"), (MemoryError, "Unable to allocate")],
+             "calibration": [(ValueError, "image sizes must be positive")],
+             "image": [(Exception, "CV_IO_MAX_IMAGE_PIXELS")]}
 
 _op = st.tuples(st.sampled_from(mb.MUTATIONS), st.integers(0, 1 << 20), st.integers(0, 255),
                 st.integers(1, 64))
@@ -45,8 +47,9 @@ def _check(reader: str, data: bytes):
             if reader in mb.ONE_LINE:
                 msg = str(e)
                 assert "\n" not in msg and "\r" not in msg and len(msg) < 400, msg
-        except TOLERATED.get(reader, ()):
-            pass
+        except Exception as e:
+            if not any(isinstance(e, t) and text in str(e) for t, text in TOLERATED.get(reader, [])):
+                raise
 
 
 @pytest.mark.parametrize("reader", list(mb.READERS))

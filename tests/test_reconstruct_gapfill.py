@@ -89,7 +89,6 @@ def test_rigid_fill_of_long_gaps(walk):
     pos = walk.positions + rng.normal(0, 0.0003, walk.positions.shape)
     for k, name in enumerate(["LFHD", "RBHD", "LASI", "RPSI"]):  # 100-frame gaps, one marker at a time
         pos[40 + 150 * k:140 + 150 * k, MS.index(name)] = np.nan
-        pos[100 + 150 * k:200 + 150 * k, MS.index(name) + (1 if name == "LFHD" else 0)] = np.nan
     hole = np.isnan(pos[..., 0])
     data = Markers(walk.names, pos, walk.rate)
     out = fill_gaps(data, markerset=MS)

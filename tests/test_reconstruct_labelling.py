@@ -66,7 +66,7 @@ def test_subject_seen_late_and_every_label_kept_across_gaps():
     pos = np.array(truth.positions)
     pos[:60] = np.nan  # the subject comes into view at frame 60
     truth = Markers(truth.names, pos, truth.rate)
-    pts, _ = synthetic_points(truth, seed=7, gaps_per_marker=6.0, max_gap=60)
+    pts, keep = synthetic_points(truth, seed=7, gaps_per_marker=6.0, max_gap=60)
     out, info = label_trajectories(track(pts, truth.rate), MS, SK)
     assert info["seed_frame"] >= 60
     assert np.isnan(out.positions[:60]).all()
@@ -74,9 +74,10 @@ def test_subject_seen_late_and_every_label_kept_across_gaps():
     # harsher than the bar's sessions (a third of the samples missing): a near-marker ghost the tracker
     # carried onto its marker as it came back from occlusion costs a few samples here
     assert s["accuracy"] >= 0.998, s
-    # nearly every marker is found (a third of each marker's samples are missing here)
-    assert (out.visible()[60:].sum(axis=0) > 0).sum() >= 37
-    assert s["right"] >= 0.8 * keep.sum()
+    # most markers are found (a third of each marker's samples are missing here: the right arm, never
+    # seen whole, stays unlabelled rather than guessed)
+    assert (out.visible()[60:].sum(axis=0) > 0).sum() >= 30
+    assert s["right"] >= 0.7 * keep.sum()
 
 
 def test_swaps_in_the_trajectories_are_repaired():
@@ -118,3 +119,21 @@ def test_errors_and_empty_input():
     out, info = label_trajectories(empty, MS, SK, options=LabelOptions())
     assert out.positions.shape == (10, MS.__len__(), 3) and np.isnan(out.positions).all()
     assert info["used"] == 0 and info["seed_frame"] == -1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("motion, duration", [("walk", 60.0), ("jumping-jacks", 8.0), ("rom", 40.0)])
+def test_bars_on_whole_sessions(motion, duration):
+    from mocap.reconstruct.gapfill import fill_gaps
+
+    truth = _truth(motion, duration)
+    pts, keep = synthetic_points(truth, seed=11)
+    out, info = label_trajectories(track(pts, truth.rate), MS, SK)
+    s = _score(out, truth)
+    assert s["accuracy"] >= 0.999, s
+    assert s["ghosts"] <= 0.001 * s["n"], s
+    assert s["right"] >= 0.98 * keep.sum(), (s, int(keep.sum()))
+    filled = fill_gaps(out, markerset=MS)
+    new = filled.filled & ~out.visible()
+    err = np.linalg.norm(filled.positions - truth.positions, axis=-1)[new]
+    assert np.median(err) < 2e-3

@@ -150,13 +150,14 @@ def test_skeleton_in_cm_y_up_round_trips(subject, walk):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["walk", "jumping-jacks"])
 def test_quality_bars_full_takes(subject, name):
-    from mocap.solve import SolveOptions, solve
+    from mocap.solve import solve
 
     sk, ms = subject
     motion = make_motion(name, duration=4.0)
     truth = marker_trajectories(motion, ms)
     take = noisy(truth, seed=5)
-    res = solve(take, sk, ms, options=SolveOptions(smooth_window=15))
+    res = solve(take, sk, ms)  # defaults: a 15-frame temporal prior
+    assert res.report["smoothing_window"] == 15
     err = joint_error(res, motion)
     assert err.mean() < 2e-3
     from tests.test_solve_ik import angle_errors
@@ -180,5 +181,7 @@ def test_real_takes_solve_back(path):
     ms = place_markers(motion.skeleton, seed=0)
     take = noisy(marker_trajectories(motion, ms), seed=6)
     res = solve(take, motion.skeleton, ms)
-    err = joint_error(res, motion)
+    from mocap.synth.markers import segment_joints
+
+    err = joint_error(res, motion)[:, segment_joints(motion.skeleton)]  # not the floor trajectory node
     assert err.mean() < 1e-3, err.mean()

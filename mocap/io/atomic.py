@@ -27,9 +27,13 @@ def check_output_path(path: str | os.PathLike, *, overwrite: bool) -> Path:
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, overwrite: bool = True) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename). Returns the path."""
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename). Returns the path. An OSError
+    (disk full, read-only folder) is a `MocapError` naming the path; the temporary file is removed."""
     path = check_output_path(path, overwrite=overwrite)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    except OSError as e:  # a read-only folder, a parent that is a file, no space for the inode
+        raise MocapError(f"{path}: cannot write ({e.strerror or e})") from None
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -39,10 +43,13 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, overwrite: bool 
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError):  # disk full, quota, I/O error: one line naming the file, exit 1
+            raise MocapError(f"{path}: cannot write ({e.strerror or e}); the previous file, if any, is "
+                             "unchanged") from None
         raise
     return path

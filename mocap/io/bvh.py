@@ -37,6 +37,8 @@ _BLANK_RE = re.compile(rb"(?:[ \t]*(?:\r\n|\r|\n))+")
 _FRAMES_RE = re.compile(rb"(?i)[ \t]*frames[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
 _FRAME_TIME_RE = re.compile(rb"(?i)[ \t]*frame[ \t]+time[ \t]*:[ \t]*(\S*)[ \t]*(?:\r\n|\r|\n|\Z)")
 _LINE_SPLIT = re.compile(r"\r\n|\r|\n")
+# Largest magnitude read or written (lengths, angles): fixed-point text's bound, far beyond any real take.
+_MAX_CHANNEL = 1e15
 
 
 def _count_lines(b: bytes) -> int:
@@ -223,8 +225,9 @@ def _number(tok: str, line: int, name: str, what: str) -> float:
         v = float(tok)
     except ValueError:
         raise FormatError(name, f"{what}: expected a number, found {quote_found(tok)}", line=line) from None
-    if not np.isfinite(v):
-        raise FormatError(name, f"{what}: expected a finite number, found {quote_found(tok)}", line=line)
+    if not abs(v) < _MAX_CHANNEL:
+        raise FormatError(name, f"{what}: expected a finite number below {_MAX_CHANNEL:g}, found "
+                                f"{quote_found(tok)}", line=line)
     return v
 
 
@@ -254,7 +257,8 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
         frame_time = float(tok)
     except ValueError:
         frame_time = float("nan")
-    if not (np.isfinite(frame_time) and frame_time > 0):
+    # 1 / frame_time must be finite too: a subnormal frame time (1e-320 s) is an infinite frame rate.
+    if not (np.isfinite(frame_time) and frame_time > 0 and np.isfinite(1.0 / frame_time)):
         raise FormatError(name, "Frame Time: expected a positive number of seconds, found "
                                 f"{quote_found(tok)}",
                           line=line)
@@ -280,10 +284,10 @@ def _parse_motion(data: bytes, pos: int, motion_line: int, sk: Skeleton, name: s
             name, f"MOTION has more numbers than Frames: {n_frames} x {n_ch} channels = {expected} "
                   f"(found {values.size})",
             line=first_line + _count_lines(text[: _token_offset(text, expected)]))
-    bad = np.flatnonzero(~np.isfinite(values))
+    bad = np.flatnonzero(~(np.abs(values) < _MAX_CHANNEL))  # NaN and inf included
     if bad.size:
         text = bytes(body)
-        raise FormatError(name, "number out of range (not finite)",
+        raise FormatError(name, f"number out of range (not finite, or {_MAX_CHANNEL:g} or more)",
                           line=first_line + _count_lines(text[: _token_offset(text, int(bad[0]))]))
     return _channels_to_motion(values.reshape(n_frames, n_ch), sk) + (frame_time,)
 
@@ -369,8 +373,6 @@ class _UnwritableError(ValueError):
 class _WriteError(MocapError, ValueError):
     """`write_bvh` on a motion BVH cannot hold: one line for the command line, a ValueError for callers."""
 
-
-_MAX_CHANNEL = 1e15  # fixed-point text: the formatter's bound, far beyond any real length or angle
 
 
 def format_bvh(motion: Motion, *, order: str | None = None, precision: int = 6, units: str = "cm",

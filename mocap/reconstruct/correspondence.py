@@ -240,22 +240,54 @@ def correspond(rig: CameraRig, frame, camera, xy, xn, n_frames: int, *, epipolar
                                 stats)
 
 
-def _bridges(r: CorrespondenceResult, frame, xyz, gate: float) -> np.ndarray:
-    """(len(r.frame),) bool: the point of ``r`` has, in the previous or next frame, a point of (frame,
-    xyz) within ``gate`` metres whose marker has no point within ``gate`` in the point's own frame."""
-    ok = np.zeros(len(r.frame), bool)
-    if len(r.frame) == 0 or len(frame) == 0 or gate <= 0:
-        return ok
+def _bridges(r: CorrespondenceResult, frame, xyz, gate: float, max_rounds: int = 240) -> np.ndarray:
+    """(len(r.frame),) bool: the 2-camera points of ``r`` that continue a trajectory: a point of (frame,
+    xyz), or an already accepted 2-camera point, lies within ``gate`` metres in the previous or next frame
+    and no point of this frame is nearer to it (its marker is missing there). Rounds accept the
+    points next to accepted ones (a stretch seen by two cameras grows one frame per round from each end);
+    of two candidates continuing one point, the nearer wins."""
+    n = len(r.frame)
+    acc = np.zeros(n, bool)
+    if n == 0 or len(frame) == 0 or gate <= 0:
+        return acc
     from scipy.spatial import cKDTree
 
     S = 1000.0 * gate  # frames apart by one are farther apart than the gate
-    tree = cKDTree(np.column_stack([xyz, frame * S]))
-    for df in (-1, 1):
-        d, idx = tree.query(np.column_stack([r.xyz, (r.frame + df) * S]), distance_upper_bound=gate)
-        hit = np.flatnonzero(np.isfinite(d))
-        d2, _ = tree.query(np.column_stack([xyz[idx[hit]], r.frame[hit] * S]), distance_upper_bound=gate)
-        ok[hit[~np.isfinite(d2)]] = True
-    return ok
+    base = np.column_stack([xyz, frame * S])
+    base_tree = cKDTree(base)
+    cand_pts = np.column_stack([r.xyz, r.frame * S])
+    anchors, tree = base, base_tree  # the points accepted in the last round (at first: all of 3+ cameras)
+    for _ in range(max_rounds):  # rounds along stretches, each vectorised
+        todo = np.flatnonzero(~acc)
+        if todo.size == 0:
+            break
+        acc_tree = cKDTree(cand_pts[acc]) if acc.any() else None
+        best_d = np.full(todo.size, np.inf)
+        best_a = np.full(todo.size, -1, np.int64)
+        for df in (-1, 1):
+            d, idx = tree.query(np.column_stack([r.xyz[todo], (r.frame[todo] + df) * S]),
+                                distance_upper_bound=gate)
+            hit = np.flatnonzero(np.isfinite(d))
+            # the anchor's marker has no point in the candidate's frame: no point there is nearer to it
+            q = np.column_stack([anchors[idx[hit], :3], r.frame[todo[hit]] * S])
+            d2, _ = base_tree.query(q, distance_upper_bound=gate)
+            if acc_tree is not None:
+                d2 = np.minimum(d2, acc_tree.query(q, distance_upper_bound=gate)[0])
+            good = hit[d[hit] < d2]
+            better = d[good] < best_d[good]
+            best_d[good[better]] = d[good][better]
+            best_a[good[better]] = idx[good][better] + (0 if df < 0 else len(anchors))
+        cand = np.flatnonzero(best_a >= 0)
+        if cand.size == 0:
+            break
+        o = np.lexsort((best_d[cand], best_a[cand]))  # one candidate per anchor (and side): the nearest
+        first = np.ones(o.size, bool)
+        first[1:] = best_a[cand][o][1:] != best_a[cand][o][:-1]
+        win = todo[cand[o][first]]
+        acc[win] = True
+        anchors = cand_pts[win]
+        tree = cKDTree(anchors)
+    return acc
 
 
 def _select_points(r: CorrespondenceResult, keep: np.ndarray) -> CorrespondenceResult:
@@ -285,8 +317,8 @@ def _correspond_block(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, rep
             break
     if rows.size and (min_cameras <= 2 or two_camera_gate > 0):
         r = _two_view_points(rig, frame[rows], camera[rows], xy[rows], xn[rows], epipolar_px, max_residual_px,
-                             iterations)
-        if min_cameras > 2:  # only where they bridge a one-frame hole in a point of 3+ cameras
+                             iterations, mutual=min_cameras > 2)
+        if min_cameras > 2:  # only where they continue a trajectory of points
             keep = _bridges(r, np.concatenate([q.frame for q, _ in parts]),
                             np.concatenate([q.xyz for q, _ in parts]), two_camera_gate)
             r = _select_points(r, keep)
@@ -352,19 +384,32 @@ def _all_pairs(rig, frame, camera, xn, epipolar_px, dirs=None):
     return np.concatenate(pair_a), np.concatenate(pair_b), np.concatenate(mids), np.concatenate(fronts)
 
 
-def _two_view_points(rig, frame, camera, xy, xn, epipolar_px, max_residual_px, iterations):
-    """Points seen by two cameras only (``min_cameras`` 2): epipolar pairs whose two blobs have no other
-    candidate in any camera (an unambiguous pair), triangulated and checked by their residual."""
+def _two_view_points(rig, frame, camera, xy, xn, epipolar_px, max_residual_px, iterations,
+                     mutual: bool = False):
+    """Points seen by two cameras only: epipolar pairs whose two blobs have no other candidate in any
+    camera (an unambiguous pair), or with ``mutual`` each blob's best pair (smallest residual) where it is
+    also the other blob's best; triangulated and checked by their residual."""
     N, C = frame.shape[0], rig.n_cameras
     ea, eb = _all_pairs(rig, frame, camera, xn, epipolar_px)
-    cnt = np.bincount(np.concatenate([ea, eb]), minlength=N)
-    ok = (cnt[ea] == 1) & (cnt[eb] == 1)
-    ea, eb = ea[ok], eb[ok]
+    if not mutual:
+        cnt = np.bincount(np.concatenate([ea, eb]), minlength=N)
+        ok = (cnt[ea] == 1) & (cnt[eb] == 1)
+        ea, eb = ea[ok], eb[ok]
     V = np.full((ea.size, C), -1, np.int64)
     V[np.arange(ea.size), camera[ea]] = ea
     V[np.arange(ea.size), camera[eb]] = eb
     res = _triangulate_views(rig, V, xn, xy, 2, np.inf, iterations)
     keep = (res.n_cameras == 2) & (res.residual <= max_residual_px)
+    if mutual and keep.any():
+        k = np.flatnonzero(keep)
+        blob = np.concatenate([ea[k], eb[k]])
+        pair = np.concatenate([k, k])
+        o = np.lexsort((res.residual[pair], blob))
+        first = np.ones(o.size, bool)
+        first[1:] = blob[o][1:] != blob[o][:-1]
+        best = np.full(N, -1, np.int64)
+        best[blob[o][first]] = pair[o][first]
+        keep[k] = (best[ea[k]] == k) & (best[eb[k]] == k)
     V = V[keep]
     fr = frame[ea[keep]]
     o = np.argsort(fr, kind="stable")

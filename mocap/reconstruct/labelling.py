@@ -50,24 +50,29 @@ _MISS = 10.0
 class LabelOptions:
     """Labelling parameters (metres, frames, degrees, metres per second): see the module docstring.
 
-    seed_frames: frames of the seed window; seed_fraction: share of the marker set that must be seen to
+    seed_frames: frames of the seed window (trajectories seen in 80 % of it take part);
+    seed_stats_frames: frames from the window's start over which pair distances are compared (markers
+    on neighbouring segments can look rigid for a moment); rigid_spread: largest 5-95 % spread of the
+    distance of two markers on one joint over those frames; seed_fraction: share of the marker set that must be seen to
     seed; seed_min_length: trajectories shorter than this do not take part in the seed; tol_exact: error
     allowed on an exact (same-joint) distance; tol_bound: slack on the distance bounds;
     upright_tolerance_deg: tilt allowed for trunk segments at the seed; trunk_tol: largest distance of a
     trunk marker from the trunk's rigid fit to the rest template at the seed (the trunk bends little);
     trunk_twist_deg: largest rotation between two trunk segments at the seed; max_speed: continuity limit
     between pieces of one label; min_length: shorter trajectories are left unlabelled; margin: the best
-    candidate's cost must be at least ``margin`` below the second's (costs: squared exact-distance
-    error in units of tol_exact, 2 without one; half the squared prediction error in units of its
-    tolerance, capped at 2, and 2 without one; 3 without an exact distance; 10 times the share of frames breaking a bound); short_length: pieces
-    shorter than this need exact evidence; eval_frames: at most this many frames
-    of a trajectory are compared (evenly spread); swap_min_frames: consecutive inconsistent samples that
+    candidate's cost must be at least ``margin`` below the second's (cost: the squared exact-distance
+    error in units of tol_exact, 3 without one; plus half the squared prediction error in units of its
+    tolerance, capped at 2, 2 without one; plus 10 times the share of frames breaking a bound);
+    short_length: pieces shorter than this need exact evidence; eval_frames: at most this many frames of
+    a trajectory are compared (evenly spread); swap_min_frames: consecutive inconsistent samples that
     split a trajectory; max_nodes: search budget of the seed; max_reseeds: further searches where long
-    unlabelled pieces remain; max_gap: frames a label's prediction
-    reaches across a gap; pred_tol, pred_growth: tolerance of the neighbour prediction (metres, plus
-    metres per frame of gap); pred_max_gap: frames beyond which a prediction is no evidence."""
+    unlabelled pieces remain; max_gap: frames a label's prediction reaches across a gap; pred_tol,
+    pred_growth: tolerance of the neighbour prediction (metres, plus metres per frame of gap);
+    pred_max_gap: frames beyond which a prediction is no evidence."""
 
     seed_frames: int = 30
+    seed_stats_frames: int = 120
+    rigid_spread: float = 0.003
     seed_fraction: float = 0.8
     seed_min_length: int = 20
     tol_exact: float = 0.005
@@ -124,7 +129,7 @@ class _Seed:
         ex = tpl.exact[:, :, None, None]
         dev = np.abs(med[None, None] - tpl.lo[:, :, None, None])  # lo == hi for exact pairs
         spread = (q[1] - q[0])[None, None]
-        compat_ex = (dev < opt.tol_exact) & (spread < 2 * opt.tol_exact)
+        compat_ex = (dev < opt.tol_exact) & (spread < opt.rigid_spread)
         compat_bd = ((q[0][None, None] >= tpl.lo[:, :, None, None] - opt.tol_bound)
                      & (q[1][None, None] <= tpl.hi[:, :, None, None] + opt.tol_bound))
         self.compat = np.where(ex, compat_ex, compat_bd) & ok[None, None]
@@ -685,10 +690,11 @@ def _reseed(st: _State, order: list[int], counts: dict) -> None:
                 fixed.append(pc[3])
         if len(cands) < 3:
             continue
-        x = np.full((t1 - t0, len(cands), 3), np.nan)
+        t2 = min(n_f, t0 + opt.seed_stats_frames)  # rigidity is judged over a longer stretch
+        x = np.full((t2 - t0, len(cands), 3), np.nan)
         for k, p in enumerate(cands):
             fr = st.frames(p)
-            fr = fr[(fr >= t0) & (fr < t1)]
+            fr = fr[(fr >= t0) & (fr < t2)]
             x[fr - t0, k] = st.x[fr, st.pieces[p][0]]
         asg = _Seed(st.tpl, opt, x, np.array(fixed)).solve()
         added = 0
@@ -735,7 +741,8 @@ def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton
         cand = np.flatnonzero(share >= 0.8)
         if cand.size >= 3:
             seed_frame = f0
-            x = np.where(st.vis[w][:, cand, None], st.x[w][:, cand], np.nan)
+            ws = slice(f0, min(n_f, f0 + opt.seed_stats_frames))  # rigidity over a longer stretch
+            x = np.where(st.vis[ws][:, cand, None], st.x[ws][:, cand], np.nan)
             asg = _Seed(tpl, opt, x).solve()
             col_piece = {pc[0]: k for k, pc in enumerate(st.pieces)}
             for a in np.flatnonzero(asg >= 0):

@@ -39,12 +39,14 @@ class TrackOptions:
     gate: gate radius of a track with three or more samples (constant-acceleration prediction; the
       prediction error on the synthetic presets is below 4 mm plus noise), growing with the square root
       of the frames since the track was last seen (a ghost next to an occluded marker should not be
-      carried onto the marker when it reappears; a fast marker's track may end instead); gate_young: for a track with two samples (constant velocity:
-      up to 17 mm at 12 m/s finger speeds); gate_newborn: a track seen once, predicted with a neighbour's
-      velocity (within neighbour_radius); max_speed: bounds the gate of a track seen once with no moving
-      neighbour (max_speed / rate per frame); max_misses: frames a track may go unseen before it ends;
-      min_length: tracks with fewer samples are dropped (ghosts); ambiguity_ratio, ambiguity_margin: a
-      competing candidate at distance < ratio * best + margin makes the link ambiguous (the track ends)."""
+      carried onto the marker when it reappears; a fast marker's track may end instead);
+    gate_young: a track with two samples (constant velocity: up to 17 mm at 12 m/s finger speeds);
+    gate_newborn: a track seen once, predicted with a neighbour's velocity (within neighbour_radius);
+    max_speed: bounds the gate of a track seen once with no moving neighbour (max_speed / rate);
+    max_misses: frames a track may go unseen before it ends;
+    min_length: tracks with fewer samples are dropped (ghosts);
+    ambiguity_ratio, ambiguity_margin: a competing candidate at a distance below ratio * best + margin
+      makes the link ambiguous (the track ends)."""
 
     gate: float = 0.012
     gate_young: float = 0.03
@@ -108,29 +110,26 @@ def _predict(tr: _Tracks, frame: int, opt: TrackOptions, rate: float) -> tuple[n
     """Predicted positions (K, 3) and gate radii (K,) of the live tracks at ``frame``."""
     n = tr.n
     p, t, nobs = tr.pos[:n], tr.t[:n], tr.nobs[:n]
-    dt = frame - t[:, 0]
-    pred = p[:, 0].copy()
-    gate = np.empty(n)
+    t0, t1, t2 = t[:, 0], t[:, 1], t[:, 2]
+    dt = frame - t0
     q = nobs >= 3
-    if q.any():
-        t0, t1, t2 = t[q, 0], t[q, 1], t[q, 2]
-        w0 = (frame - t1) * (frame - t2) / ((t0 - t1) * (t0 - t2))
-        w1 = (frame - t0) * (frame - t2) / ((t1 - t0) * (t1 - t2))
-        w2 = (frame - t0) * (frame - t1) / ((t2 - t0) * (t2 - t1))
-        pp = p[q]
-        pred[q] = w0[:, None] * pp[:, 0] + w1[:, None] * pp[:, 1] + w2[:, None] * pp[:, 2]
-        gate[q] = opt.gate * np.sqrt(dt[q])
     y = nobs == 2
-    if y.any():
-        v = (p[y, 0] - p[y, 1]) / (t[y, 0] - t[y, 1])[:, None]
-        pred[y] += v * dt[y, None]
-        gate[y] = opt.gate_young * dt[y]
+    # Lagrange weights of the quadratic (three samples) and of the line (two), for every row at once
+    # (rows of the other kinds get unused values: their frames are made distinct to avoid dividing by 0).
+    s1 = np.where(nobs >= 2, t1, t0 - 1.0)
+    s2 = np.where(q, t2, s1 - 1.0)
+    d01, d02, d12 = t0 - s1, t0 - s2, s1 - s2
+    f0, f1, f2 = frame - t0, frame - s1, frame - s2
+    w0 = np.where(q, f1 * f2 / (d01 * d02), np.where(y, f1 / d01, 1.0))
+    w1 = np.where(q, -f0 * f2 / (d01 * d12), np.where(y, -f0 / d01, 0.0))
+    w2 = np.where(q, f0 * f1 / (d02 * d12), 0.0)
+    pred = w0[:, None] * p[:, 0] + w1[:, None] * p[:, 1] + w2[:, None] * p[:, 2]
+    gate = np.where(q, opt.gate * np.sqrt(dt), np.where(y, opt.gate_young * dt, opt.max_speed / rate * dt))
     b = nobs == 1
     if b.any():
-        gate[b] = opt.max_speed / rate * dt[b]
-        est = np.flatnonzero(~b & (t[:, 0] == frame - 1))
+        est = np.flatnonzero(~b & (t0 == frame - 1))
         if est.size:
-            vel = (p[est, 0] - p[est, 1]) / (t[est, 0] - t[est, 1])[:, None]
+            vel = (p[est, 0] - p[est, 1]) / (t0[est] - t1[est])[:, None]
             nb = np.flatnonzero(b)
             d2 = ((p[nb, 0][:, None] - p[est, 0][None]) ** 2).sum(-1)
             near = np.argmin(d2, axis=1)

@@ -116,6 +116,7 @@ class IKModel:
     subtree: np.ndarray
     limits: JointLimits | None = None
     key: tuple = field(default=())
+    trajectory_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
     @property
     def n_dofs(self) -> int:
@@ -150,7 +151,8 @@ def build_model(skeleton: Skeleton, marker_joints, marker_offsets, marker_weight
     """The IK problem for ``skeleton`` (metres) and markers on joints ``marker_joints`` (M,) at
     ``marker_offsets`` (M, 3). A joint whose subtree carries no marker gets no parameter (it keeps its
     initial rotation); so does a marker-less joint whose every child has position channels (a trajectory
-    node: the children's own channels already give the freedom)."""
+    node: the children's own channels already give the freedom). Position channels are parameters at a
+    root or under a trajectory node only; elsewhere they keep their initial values (the bone)."""
     mj = np.asarray(marker_joints, np.int64).reshape(-1)
     off = np.asarray(marker_offsets, np.float64).reshape(-1, 3)
     w = np.ones(mj.size) if marker_weights is None else np.asarray(marker_weights, np.float64).reshape(-1)
@@ -163,12 +165,13 @@ def build_model(skeleton: Skeleton, marker_joints, marker_offsets, marker_weight
     children = [np.flatnonzero(par == j) for j in range(skeleton.n_joints)]
     pos_index = {int(j): i for i, j in enumerate(skeleton.position_joints)}
     dj, dk, ds, da = [], [], [], []
+    node = np.zeros(skeleton.n_joints, bool)  # trajectory nodes: frozen, their children move freely
     for j in range(skeleton.n_joints):
         if not has_markers_below[j]:
             continue
         kids = children[j]
-        if not own[j] and kids.size and all(skeleton.position_axes(int(c)) for c in kids) \
-                and all(len(skeleton.position_axes(int(c))) == 3 for c in kids):
+        if not own[j] and kids.size and all(len(skeleton.position_axes(int(c))) == 3 for c in kids):
+            node[j] = True
             continue
         axes = list(channel_axes(skeleton, j))
         if len(axes) == 3:
@@ -183,7 +186,10 @@ def build_model(skeleton: Skeleton, marker_joints, marker_offsets, marker_weight
             dk.append(k)
             ds.append(s)
             da.append(a)
-        for c in skeleton.position_axes(j):
+        # Position channels are free at a root (or under a trajectory node) only; elsewhere they hold the
+        # bone (files that give every joint position channels, constant at the offsets).
+        free_position = par[j] < 0 or node[par[j]]
+        for c in skeleton.position_axes(j) if free_position else ():
             dj.append(j)
             dk.append(KIND_TRANS)
             ds.append(pos_index[j] * 3 + c)
@@ -194,7 +200,7 @@ def build_model(skeleton: Skeleton, marker_joints, marker_offsets, marker_weight
     key = (skeleton.up, par.tobytes(), tuple(skeleton.channels), mj.tobytes(), None if limits is None else
            (limits.orders, limits.signs.tobytes(), limits.lower.tobytes(), limits.upper.tobytes()))
     return IKModel(skeleton, mj, off, w, dj, np.array(dk, np.int64), np.array(ds, np.int64),
-                   np.array(da, np.float64).reshape(-1, 3), subtree, limits, key)
+                   np.array(da, np.float64).reshape(-1, 3), subtree, limits, key, node)
 
 
 def marker_positions(skeleton: Skeleton, marker_joints, marker_offsets, rotations, positions) -> np.ndarray:

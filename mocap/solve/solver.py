@@ -34,8 +34,11 @@ class SolveOptions:
     unobservable twist between joints; 3e-3 biases a well-observed joint by well under 0.01 degree).
     joint_limits: "auto" (the built-in subject's anatomical limits when the skeleton is the built-in
     subject's hierarchy), "none", or a `mocap.solve.ik.JointLimits`; limit_weight (m/rad) its penalty.
-    smooth_window: frames of the temporal prior's moving average (0: off); smooth_weight (m/rad) and
-    smooth_translation_weight its weights in the second pass.
+    smooth_window: frames of the temporal prior (a second IK pass towards the first pass smoothed by a
+    cubic Savitzky-Golay filter over that many frames; 0 or 1: off, a single per-frame pass, about twice
+    as fast); smooth_weight (m/rad) and smooth_translation_weight its weights. On by default: with 1 mm
+    marker noise the per-frame fit leaves joint angles 1-3 degrees noisy where the markers do not pin the
+    split of a rotation between neighbouring joints (spine, clavicle and upper arm).
     max_iterations, chunk: see `mocap.solve.ik.IKOptions`.
     initial: "auto" (segment frames, else the rest pose), "segment-frames" or "rest".
     unit_check: raise when the take's marker distances and the marker set's differ by a factor of
@@ -47,7 +50,7 @@ class SolveOptions:
     rest_prior: float = 3e-3
     joint_limits: object = "auto"
     limit_weight: float = 0.1
-    smooth_window: int = 0
+    smooth_window: int = 15
     smooth_weight: float = 0.02
     smooth_translation_weight: float = 0.02
     max_iterations: int = 60
@@ -185,6 +188,28 @@ def _project_to_channels(sk: Skeleton, q: np.ndarray) -> np.ndarray:
         qf[:, 1:] = qf[:, 1:] @ c.T
         q[:, j] = qf
     return q
+
+
+def _reset_trajectory_nodes(sk: Skeleton, model, q: np.ndarray, t: np.ndarray):
+    """A root trajectory node (no markers, every child with its own position channels: `joint_Root` of
+    the professional takes) has no parameters; put it at rest (identity, its offset) and give its pose to
+    its children, so the solved body is unchanged and the node does not wander."""
+    from mocap.rotations import quat_apply, quat_mul
+
+    q, t = q.copy(), t.copy()
+    pidx = {int(j): i for i, j in enumerate(sk.position_joints)}
+    for j in np.flatnonzero(model.trajectory_nodes):
+        if sk.parents[j] >= 0:
+            continue
+        qn = q[:, j].copy()
+        pn = t[:, pidx[j]].copy() if j in pidx else np.broadcast_to(sk.offsets[j], (q.shape[0], 3))
+        for c in np.flatnonzero(sk.parents == j):
+            q[:, c] = quat_mul(qn, q[:, c])
+            t[:, pidx[int(c)]] = pn + quat_apply(qn, t[:, pidx[int(c)]])
+        q[:, j] = (1.0, 0.0, 0.0, 0.0)
+        if j in pidx:
+            t[:, pidx[j]] = sk.offsets[j]
+    return q, t
 
 
 def _unobserved(model, vis: np.ndarray) -> np.ndarray:
@@ -368,6 +393,7 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
     elif initial != "segment-frames":
         raise ValueError(f"initial must be 'auto', 'segment-frames' or 'rest', not {opts.initial!r}")
     q0 = _project_to_channels(lib_sk, q0)
+    q0, t0_ = _reset_trajectory_nodes(lib_sk, model, q0, t0_)
     timings["initial_s"] = time.perf_counter() - t0 - solve_s - compile_s
 
     # The IK fit, and the optional smoothing pass.

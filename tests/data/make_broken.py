@@ -30,8 +30,9 @@ __all__ = ["Case", "valid_files", "broken_cases", "write_corpus", "EXTENSIONS", 
 
 HUGE_FRAMES = 10**12
 EXTENSIONS = {"bvh": ".bvh", "trc": ".trc", "c3d": ".c3d", "calibration": ".toml", "markerset": ".toml",
-              "session": ".toml", "detections": ".csv", "npz": ".npz", "image": ".png"}
-TEXT_FORMATS = ("bvh", "trc", "calibration", "markerset", "session", "detections")
+              "session": ".toml", "detections": ".csv", "npz": ".npz", "image": ".png", "wand": ".csv",
+              "edit_script": ".toml"}
+TEXT_FORMATS = ("bvh", "trc", "calibration", "markerset", "session", "detections", "wand", "edit_script")
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,25 @@ DETECTIONS = b"""frame,camera,x,y,label
 """
 
 
+WAND = b"""frame,camera,x,y,marker
+0,cam01,1221.7009,445.7919,2
+0,cam01,1224.3738,405.8126,1
+0,cam01,1225.8196,379.9652,0
+1,cam02,300.5,200.25,0
+"""
+
+EDIT_SCRIPT = b"""[[op]]
+name = "cut"
+start = 0
+end = 1
+
+[[op]]
+name = "filter"
+method = "butterworth"
+cutoff = 6.0
+"""
+
+
 def _markers():
     import numpy as np
 
@@ -227,7 +247,8 @@ def _jpeg() -> bytes:
 def valid_files() -> dict[str, bytes]:
     """One valid file per format (the seeds of the mutations and of the fuzzers)."""
     return {"bvh": BVH, "trc": _trc(), "c3d": _c3d(), "calibration": CALIBRATION, "markerset": MARKERSET,
-            "session": SESSION, "detections": DETECTIONS, "npz": _npz(_npz_arrays()), "image": _png()}
+            "session": SESSION, "detections": DETECTIONS, "npz": _npz(_npz_arrays()), "image": _png(),
+            "wand": WAND, "edit_script": EDIT_SCRIPT}
 
 
 # ------------------------------------------------------------------------------------------- mutations
@@ -257,7 +278,7 @@ def _generic(fmt: str, data: bytes) -> list[Case]:
         # A cut that falls inside the last value (TRC, CSV: '920.00' for '920.00000'), in a C3D file's
         # block padding, or between TOML tables leaves a valid file: undetectable, so 'any' there.
         undetectable = (fmt in ("trc", "c3d") and frac > 0.9) or (fmt == "detections" and frac > 0.3) or \
-            fmt in ("calibration", "markerset", "session")
+            fmt in ("calibration", "markerset", "session", "edit_script")
         out.append(Case(fmt, f"truncated_{int(frac * 100):02d}{ext}", data[:k], "any" if undetectable else "error",
                         f"truncated at {int(frac * 100)}% ({k} of {len(data)} bytes)"))
     out.append(Case(fmt, f"junk{ext}", rng.randbytes(3000), "error",
@@ -267,9 +288,9 @@ def _generic(fmt: str, data: bytes) -> list[Case]:
         cut = data.find(b"\n", len(data) // 3)
         out.append(Case(fmt, f"non_utf8{ext}", data[:cut] + b" \xff\xfe\xc3(" + data[cut:], "error",
                         "non-UTF-8 bytes (0xFF 0xFE, a broken 2-byte sequence) inside the text"))
-        out.append(Case(fmt, f"latin1_name{ext}", data.replace(b"cam01", b"cam\xe901").replace(
-            b"Hips", b"H\xefps").replace(b"HEAD", b"H\xc9AD").replace(b"take", b"t\xe4ke"), "error",
-            "a Latin-1 (not UTF-8) accented name"))
+        latin1 = data.replace(b"cam01", b"cam\xe901").replace(b"Hips", b"H\xefps").replace(
+            b"HEAD", b"H\xc9AD").replace(b"take", b"t\xe4ke").replace(b"butterworth", b"b\xfctterworth")
+        out.append(Case(fmt, f"latin1_name{ext}", latin1, "error", "a Latin-1 (not UTF-8) accented name"))
         out.append(Case(fmt, f"bom{ext}", b"\xef\xbb\xbf" + data, "ok", "UTF-8 byte order mark"))
         out.append(Case(fmt, f"crlf{ext}", data.replace(b"\n", b"\r\n"), "ok", "Windows line ends (CRLF)"))
         out.append(Case(fmt, f"bom_crlf{ext}", b"\xef\xbb\xbf" + data.replace(b"\n", b"\r\n"), "ok",
@@ -306,7 +327,7 @@ def _bvh_cases() -> list[Case]:
         ("offset_nan", _sub(d, b"OFFSET 0 10 0", b"OFFSET 0 nan 0"), e, "OFFSET NaN"),
         ("offset_inf", _sub(d, b"OFFSET 0 10 0", b"OFFSET 0 inf 0"), e, "OFFSET infinity"),
         ("offset_1e400", _sub(d, b"OFFSET 0 10 0", b"OFFSET 0 1e400 0"), e, "OFFSET 1e400 (overflows)"),
-        ("offset_1e308", _sub(d, b"OFFSET 0 10 0", b"OFFSET 0 1e308 0"), "any", "OFFSET 1e308 (finite, huge)"),
+        ("offset_1e308", _sub(d, b"OFFSET 0 10 0", b"OFFSET 0 1e308 0"), e, "OFFSET 1e308 (finite, huge)"),
         ("no_offset", _sub(d, b"\t\tOFFSET 0 10 0\n", b""), e, "a joint block without OFFSET"),
         ("frames_more", _sub(d, b"Frames: 3", b"Frames: 4"), e, "Frames: larger than the data (truncated)"),
         ("frames_fewer", _sub(d, b"Frames: 3", b"Frames: 2"), e, "Frames: smaller than the data"),
@@ -321,18 +342,18 @@ def _bvh_cases() -> list[Case]:
         ("frame_time_nan", _sub(d, b"0.0333333", b"nan"), e, "Frame Time: NaN"),
         ("frame_time_inf", _sub(d, b"0.0333333", b"inf"), e, "Frame Time: infinity"),
         ("frame_time_1e400", _sub(d, b"0.0333333", b"1e400"), e, "Frame Time: 1e400"),
-        ("frame_time_tiny", _sub(d, b"0.0333333", b"1e-320"), "any", "Frame Time: 1e-320 (subnormal)"),
+        ("frame_time_tiny", _sub(d, b"0.0333333", b"1e-320"), e, "Frame Time: 1e-320 (subnormal: an infinite rate)"),
         ("frame_time_missing", _sub(d, b"Frame Time: 0.0333333\n", b""), e, "no Frame Time: line"),
         ("motion_word", _sub(d, last, b"0 95 2 0 zero 180 5 0 0 1 2 3\n"), e, "a word in the motion"),
         ("motion_comma", _sub(d, last, b"0 95 2 0 0 180 5,5 0 0 1 2 3\n"), e, "a decimal comma in the motion"),
         ("motion_nan", _sub(d, last, b"0 95 2 0 nan 180 5 0 0 1 2 3\n"), e, "NaN in the motion"),
         ("motion_inf", _sub(d, last, b"0 95 2 0 -inf 180 5 0 0 1 2 3\n"), e, "-inf in the motion"),
         ("motion_1e400", _sub(d, last, b"0 95 2 0 1e400 180 5 0 0 1 2 3\n"), e, "1e400 in the motion"),
-        ("motion_1e308", _sub(d, last, b"1e308 95 2 0 0 180 5 0 0 1 2 3\n"), "any",
+        ("motion_1e308", _sub(d, last, b"1e308 95 2 0 0 180 5 0 0 1 2 3\n"), e,
          "1e308 (finite, huge) as a position"),
-        ("motion_1e308_angle", _sub(d, last, b"0 95 2 0 0 1e308 5 0 0 1 2 3\n"), "any",
+        ("motion_1e308_angle", _sub(d, last, b"0 95 2 0 0 1e308 5 0 0 1 2 3\n"), e,
          "1e308 degrees as a rotation"),
-        ("motion_long_number", _sub(d, last, b"0 95 2 0 0 " + b"1" * 5000 + b" 5 0 0 1 2 3\n"), "any",
+        ("motion_long_number", _sub(d, last, b"0 95 2 0 0 " + b"1" * 5000 + b" 5 0 0 1 2 3\n"), e,
          "a 5000-digit number"),
         ("motion_exp_huge", _sub(d, last, b"0 95 2 0 0 1e99999999999 5 0 0 1 2 3\n"), e,
          "an exponent of 10^11 digits' worth"),
@@ -617,6 +638,33 @@ def _detections_cases() -> list[Case]:
     return [Case("detections", f"{n}.csv", data, ex, what) for n, data, ex, what in c]
 
 
+def _wand_cases() -> list[Case]:
+    d = WAND
+    e = "error"
+    c = [("header_bad", _sub(d, b",marker", b",mark"), e, "unknown header"),
+         ("x_word", _sub(d, b"1221.7009", b"abc"), e, "x a word"),
+         ("x_nan", _sub(d, b"1221.7009", b"nan"), e, "x NaN"),
+         ("x_inf", _sub(d, b"1221.7009", b"inf"), e, "x infinite"),
+         ("frame_negative", _sub(d, b"1,cam02", b"-1,cam02"), e, "negative frame"),
+         ("unknown_camera", _sub(d, b"cam02", b"cam09"), e, "a camera not in the calibration"),
+         ("fields_short", _sub(d, b",300.5,200.25,0", b",300.5"), e, "a short row")]
+    return [Case("wand", f"{n}.csv", data, ex, what) for n, data, ex, what in c]
+
+
+def _edit_script_cases() -> list[Case]:
+    d = EDIT_SCRIPT
+    e = "error"
+    c = [("unknown_op", _sub(d, b'"cut"', b'"cutt"'), e, "unknown operation"),
+         ("unknown_option", _sub(d, b"cutoff", b"cutof"), e, "unknown option"),
+         # Option values are checked when the operation runs (mocap edit --script), not by load_script.
+         ("cutoff_nan", _sub(d, b"6.0", b"nan"), "any", "cutoff NaN"),
+         ("cutoff_negative", _sub(d, b"6.0", b"-6.0"), "any", "cutoff negative"),
+         ("start_huge", _sub(d, b"start = 0", b"start = %d" % HUGE_FRAMES), "any", "start 10^12 frames"),
+         ("no_ops", b"# nothing\n", e, "no [[op]] tables"),
+         ("op_not_table", b"op = 3\n", e, "op = 3")]
+    return [Case("edit_script", f"{n}.toml", data, ex, what) for n, data, ex, what in c]
+
+
 def _npz_cases() -> list[Case]:
     import numpy as np
 
@@ -706,8 +754,10 @@ def broken_cases() -> list[Case]:
     """Every case of the corpus, in a fixed order (unique (fmt, name) pairs)."""
     v = valid_files()
     cases: list[Case] = []
-    for fmt in ("bvh", "trc", "c3d", "calibration", "markerset", "session", "detections"):
+    for fmt in ("bvh", "trc", "c3d", "calibration", "markerset", "session", "detections", "wand",
+                "edit_script"):
         cases += _generic(fmt, v[fmt])
+    cases += _wand_cases() + _edit_script_cases()
     cases += _bvh_cases() + _trc_cases() + _c3d_cases() + _calibration_cases() + _markerset_cases()
     cases += _session_cases() + _detections_cases() + _npz_cases() + _image_cases()
     cases = [Case(c.fmt, c.name if c.fmt != "session" else c.name.removesuffix(".toml"), c.data, c.expect,
@@ -830,10 +880,22 @@ def _read_image(data: bytes, tmp: Path):
     return read_image_frames(tmp / "frames", ["cam01"])
 
 
+def _read_wand(data: bytes, tmp: Path):
+    from mocap.calibrate.wand import read_wand
+
+    return read_wand(_write(tmp, "fuzz.csv", data), ["cam01", "cam02"])
+
+
+def _read_edit_script(data: bytes, tmp: Path):
+    from mocap.edit.script import load_script
+
+    return load_script(_write(tmp, "fuzz.toml", data))
+
+
 # name -> reader(bytes, scratch folder): the parsers the fuzzers drive (in-process, one file each).
 READERS = {"bvh": _read_bvh, "trc": _read_trc, "c3d": _read_c3d, "calibration": _read_calibration,
            "markerset": _read_markerset, "session": _read_session, "detections": _read_detections,
-           "npz": _read_npz, "image": _read_image}
+           "npz": _read_npz, "image": _read_image, "wand": _read_wand, "edit_script": _read_edit_script}
 # Readers whose messages this corpus holds to one line (the others are reported in docs/reliability.md).
 ONE_LINE = ("bvh", "trc", "c3d", "markerset")
 
@@ -857,10 +919,37 @@ def write_corpus(root: str | Path) -> list[tuple[Case, Path]]:
     return out
 
 
+def report(markdown_root: str = "tests/data/broken") -> str:
+    """A markdown table: every case, its input class and what the reader does with it (docs/reliability.md)."""
+    import re
+    import tempfile
+
+    from mocap.errors import MocapError
+
+    rows = ["| format | file | input class | expected | behaviour |", "| --- | --- | --- | --- | --- |"]
+    for case in broken_cases():
+        with tempfile.TemporaryDirectory() as d:
+            try:
+                READERS[case.fmt](case.data, Path(d))
+                got = "accepted"
+            except MocapError as e:
+                msg = re.sub(r"^(?:/\S*/)?(fuzz\.\w+|session\.toml|frame_000000\.png)", "FILE", str(e))
+                got = "error: " + msg.replace(d + "/", "").replace("|", "\\|")
+            except Exception as e:  # a crash: reported as such
+                got = f"**CRASH** {type(e).__name__}: {str(e)[:100]}".replace("|", "\\|")
+        got = got if len(got) <= 150 else got[:147] + "..."
+        rows.append(f"| {case.fmt} | {case.name} | {case.what} | {case.expect} | {got} |")
+    return "\n".join(rows) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "broken"))
+    ap.add_argument("--report", action="store_true", help="print the markdown table of cases and behaviours")
     a = ap.parse_args(argv)
+    if a.report:
+        print(report(), end="")
+        return 0
     pairs = write_corpus(a.out)
     total = sum(len(c.data) for c, _ in pairs)
     print(f"wrote {len(pairs)} files ({total / 1e6:.2f} MB) under {a.out}")
