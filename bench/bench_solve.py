@@ -56,6 +56,9 @@ def _compile_probe(cache: str, duration: float) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+opensim_cpu: list[float] = []
+
+
 def opensim_ik(sk, ms, take, workdir: Path):
     """Build the ball-joint model, run the IK tool on the TRC, return (seconds, joint positions (F, J, 3),
     mean marker RMS in metres)."""
@@ -104,8 +107,10 @@ def opensim_ik(sk, ms, take, workdir: Path):
     tool.set_report_errors(True)
     tool.setResultsDir(str(workdir))
     t0 = time.perf_counter()
+    c0 = time.process_time()
     tool.run()
     seconds = time.perf_counter() - t0
+    opensim_cpu.append(time.process_time() - c0)
     # Read the coordinates back and place the bodies with the model.
     table = osim.TimeSeriesTable(str(mot))
     labels = list(table.getColumnLabels())
@@ -156,10 +161,13 @@ def main(argv=None) -> int:
     noise = float(np.sqrt(np.mean(np.sum((take.positions - truth.positions) ** 2, axis=-1))))
     rows = []
     reports = {}
+    cpu = {}
     for label, opts in (("mocap solve, defaults (per-frame IK + temporal pass)", None),
                         ("mocap solve, smooth_window=0 (per-frame IK only)", per_frame)):
         wall = median_time(lambda o=opts: solve(take, sk, ms, options=o), args.repeats)
+        c0 = time.process_time()
         last = solve(take, sk, ms, options=opts)
+        cpu[label] = time.process_time() - c0
         err = np.linalg.norm(last.motion.world_positions() - truth_world, axis=-1).mean()
         rows.append((label + ": IK", F / last.report["solve_s"], last.report["marker_rms_m"], err))
         rows.append((label + ": whole call", F / wall, last.report["marker_rms_m"], err))
@@ -172,6 +180,7 @@ def main(argv=None) -> int:
         os_err = np.linalg.norm(os_world - truth_world[: os_world.shape[0]], axis=-1).mean()
         rows.append(("OpenSim InverseKinematicsTool (ball joints)", os_world.shape[0] / os_s, os_rms, os_err))
         ratio = (F / solve_s) / (os_world.shape[0] / os_s)
+        cpu["OpenSim"] = opensim_cpu[-1]
     last = reports["mocap solve, smooth_window=0 (per-frame IK only)"][0]
     lines = [
         f"Machine: {machine()}; {versions('numpy', 'jax', 'jaxlib', 'opensim')}.",
@@ -190,6 +199,9 @@ def main(argv=None) -> int:
               f"Compile: {cold['compile_s']:.2f} s cold (fresh persistent cache), {warm['compile_s']:.2f} s "
               f"from the cache; iterations per frame mean {last.report['iterations']['mean']:.2f}, max "
               f"{last.report['iterations']['max']}."]
+    lines.append("CPU time of one whole call (all threads; not inflated by other processes' load): "
+                 + "; ".join(f"{k}: {v:.2f} s, {F / v:,.0f} frames per CPU-second" for k, v in cpu.items())
+                 + ".")
     if ratio is not None:
         lines.append(f"Ratio (mocap per-frame IK, whole call / OpenSim frames per second): {ratio:.1f}x.")
     print("\n".join(lines))

@@ -437,3 +437,27 @@ def test_reconstruct_lying_frame_index(corpus, tmp_path, capsys):
                            "120", "-o", out], capsys)
     _check_failure(rc, err, dt, path, ["reconstruct"], out)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv_kind", ["missing", "folder", "same_file", "bad_extension", "markers_to_bvh",
+                                       "output_is_folder"])
+def test_path_problems(argv_kind, corpus, tmp_path, capsys):
+    """Missing inputs, folders, the output being the input, unknown extensions: one line, exit 1 or 2."""
+    _, valid = corpus
+    bvh = tmp_path / "in.bvh"
+    bvh.write_bytes((valid / "valid_bvh.bvh").read_bytes())
+    trc = tmp_path / "in.trc"
+    trc.write_bytes((valid / "valid_trc.trc").read_bytes())
+    folder = tmp_path / "dir.bvh"
+    folder.mkdir()
+    argv = {"missing": ["info", tmp_path / "missing.bvh"],
+            "folder": ["info", folder],
+            "same_file": ["convert", bvh, bvh, "--force"],
+            "bad_extension": ["convert", trc, tmp_path / "out.xyz"],
+            "markers_to_bvh": ["convert", trc, tmp_path / "out.bvh"],
+            "output_is_folder": ["convert", bvh, folder, "--force"]}[argv_kind]
+    before = {p.name: _snapshot(p) for p in (bvh, trc)}
+    rc, out, err, _ = _run(argv, capsys)
+    assert rc in (1, 2) and len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert {p.name: _snapshot(p) for p in (bvh, trc)} == before
+    assert _listing(tmp_path) == {"in.bvh", "in.trc", "dir.bvh"}

@@ -18,6 +18,12 @@ def test_walk(tmp_path):
     _need()
     r = run_case(CASES["walk"], tmp_path / "walk")
     assert not r["failures"], f"walk misses its bars: {r['failures']}; summary {r['summary']}"
+    # issue 8's bar: a second run of an unchanged session reruns nothing (measured: 0.6-0.8 s on the
+    # loaded 2-core machine from the command line)
+    from mocap.pipeline.runner import run_session
+
+    res = run_session(tmp_path / "walk", progress=None)
+    assert [s["status"] for s in res["stages"]] == ["up to date"] * 5
 
 
 @pytest.mark.slow
@@ -27,6 +33,7 @@ def test_walk_full(tmp_path):
     assert not r["failures"], f"walk (full) misses its bars: {r['failures']}; summary {r['summary']}"
 
 
+@pytest.mark.slow  # a solve setting is compiled into the solver: a second JAX compile (30-80 s here)
 def test_rerun_is_cached_and_one_setting_reruns_only_what_follows(tmp_path):
     """Issue 8's bars: an unchanged session reruns nothing; one [solve] setting reruns solve, edit, export."""
     import time

@@ -185,3 +185,15 @@ def test_real_takes_solve_back(path):
 
     err = joint_error(res, motion)[:, segment_joints(motion.skeleton)]  # not the floor trajectory node
     assert err.mean() < 1e-3, err.mean()
+
+
+def test_rest_pose_fallback_start(subject, walk):
+    """Without the segment-frames initial solution: the rest pose, warm-started chunk by chunk."""
+    from mocap.solve import SolveOptions, solve
+
+    sk, ms = subject
+    take = noisy(marker_trajectories(walk, ms), seed=7)
+    res = solve(take, sk, ms, options=SolveOptions(initial="rest", smooth_window=0))
+    assert res.report["initial"].startswith("rest pose")
+    assert joint_error(res, walk).mean() < 2e-3
+    assert res.report["frames_not_converged"] == []

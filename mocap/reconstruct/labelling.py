@@ -72,7 +72,7 @@ class LabelOptions:
 
     seed_frames: int = 30
     seed_stats_frames: int = 120
-    rigid_spread: float = 0.003
+    rigid_spread: float = 0.01
     seed_fraction: float = 0.8
     seed_min_length: int = 20
     tol_exact: float = 0.005
