@@ -23,16 +23,16 @@ def _truth(name: str, duration: float) -> Markers:
     return marker_trajectories(make_motion(name, duration), MS)
 
 
-def _score(out: Markers, truth: Markers) -> dict:
+def _score(out: Markers, truth: Markers, tol: float = 0.003) -> dict:
     vis = out.visible()
     err = np.linalg.norm(out.positions - truth.positions, axis=-1)
-    right = vis & (err < 0.003)
+    right = vis & (err < tol)
     wrong = vis & ~right
     # a wrong sample that is no marker at all is a ghost
     f, m = np.nonzero(wrong)
     dmin = np.linalg.norm(out.positions[f, m][:, None] - truth.positions[f], axis=-1).min(axis=1)
     return {"n": int(vis.sum()), "accuracy": right.sum() / max(vis.sum(), 1),
-            "ghosts": int((dmin > 0.003).sum()), "right": int(right.sum())}
+            "ghosts": int((dmin > tol).sum()), "right": int(right.sum())}
 
 
 def _rotated(truth: Markers, deg: float, shift) -> Markers:
@@ -59,6 +59,16 @@ def test_labels_right_on_synthetic_sessions(motion, seed, heading):
     assert set(info["confidence"]) == set(MS.names)
     assert all(0.0 <= c <= 1.0 for c in info["confidence"].values())
     assert 0.9 < info["labelled_fraction"] <= 1.0
+
+
+def test_noisier_points():
+    # 1 mm per axis, twice the triangulation's bar: the tracker's gate follows the noise
+    truth = _truth("jumping-jacks", 4.0)
+    pts, keep = synthetic_points(truth, seed=5, noise=0.001)
+    out, _ = label_trajectories(track(pts, truth.rate), MS, SK)
+    s = _score(out, truth, tol=0.007)
+    assert s["accuracy"] >= 0.999, s
+    assert s["right"] >= 0.95 * keep.sum(), (s, int(keep.sum()))
 
 
 def test_subject_seen_late_and_every_label_kept_across_gaps():

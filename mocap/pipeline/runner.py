@@ -184,7 +184,7 @@ def run_session(session_dir, *, from_stage: str | None = None, to_stage: str | N
     {"session", "output", "log", "seconds", "stages": [{"name", "status", "seconds", "report",
     "headline"}]} with status "done", "up to date" or "not selected".
 
-    progress: "auto" (stderr; live on a terminal), "lines" (one line per stage) or None (silent)."""
+    progress: "auto" or "lines" (stderr, one line per stage) or None (silent)."""
     t_start = time.perf_counter()
     session = load_session(session_dir)
     if stages is None:

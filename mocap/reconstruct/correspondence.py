@@ -17,9 +17,15 @@
    are split: every triangle becomes a hypothesis, extended with the component's blobs that it
    reprojects onto, and hypotheses are accepted greedily (most cameras, then smallest residual), each
    blob used at most once, in vectorised rounds.
-4. Points with fewer than ``min_cameras`` cameras or a residual above ``max_residual_px`` are rejected.
+4. Points with fewer than ``min_cameras`` cameras or a residual above ``max_residual_px`` are rejected;
+   the detections left unused go through steps 1-4 again (``passes``).
+5. Two-camera points: the leftover blobs paired by mutual best epipolar pairs, kept where they continue a
+   trajectory from the neighbouring frames (`_bridges`; or every unambiguous pair when ``min_cameras``
+   is 2).
 
-Loops run over camera pairs, triples and acceptance rounds only; never over frames, points or blobs.
+Frames are independent: the capture is processed in blocks of whole frames (``chunk`` detections).
+Loops run over blocks, camera pairs and triples, and acceptance rounds only; never over frames, points or
+blobs.
 """
 
 from __future__ import annotations

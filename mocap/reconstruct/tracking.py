@@ -39,7 +39,9 @@ class TrackOptions:
     gate: gate radius of a track with three or more samples (constant-acceleration prediction; the
       prediction error on the synthetic presets is below 4 mm plus noise), growing with the square root
       of the frames since the track was last seen (a ghost next to an occluded marker should not be
-      carried onto the marker when it reappears; a fast marker's track may end instead);
+      carried onto the marker when it reappears; a fast marker's track may end instead); at least
+      ``gate_sigmas`` times the RMS prediction error of the established tracks (a running mean square
+      over the frames: with 1 mm noise on the points the gate grows to about 30 mm);
     gate_young: a track with two samples (constant velocity: up to 17 mm at 12 m/s finger speeds);
     gate_newborn: a track seen once, predicted with a neighbour's velocity (within neighbour_radius);
     max_speed: bounds the gate of a track seen once with no moving neighbour (max_speed / rate);
@@ -49,6 +51,7 @@ class TrackOptions:
       makes the link ambiguous (the track ends)."""
 
     gate: float = 0.012
+    gate_sigmas: float = 4.0
     gate_young: float = 0.03
     gate_newborn: float = 0.04
     max_speed: float = 15.0
@@ -106,7 +109,8 @@ class _Tracks:
         self.nobs[rows] += 1
 
 
-def _predict(tr: _Tracks, frame: int, opt: TrackOptions, rate: float) -> tuple[np.ndarray, np.ndarray]:
+def _predict(tr: _Tracks, frame: int, opt: TrackOptions, rate: float,
+             gate_est: float) -> tuple[np.ndarray, np.ndarray]:
     """Predicted positions (K, 3) and gate radii (K,) of the live tracks at ``frame``."""
     n = tr.n
     p, t, nobs = tr.pos[:n], tr.t[:n], tr.nobs[:n]
@@ -124,7 +128,7 @@ def _predict(tr: _Tracks, frame: int, opt: TrackOptions, rate: float) -> tuple[n
     w1 = np.where(q, -f0 * f2 / (d01 * d12), np.where(y, -f0 / d01, 0.0))
     w2 = np.where(q, f0 * f1 / (d02 * d12), 0.0)
     pred = w0[:, None] * p[:, 0] + w1[:, None] * p[:, 1] + w2[:, None] * p[:, 2]
-    gate = np.where(q, opt.gate * np.sqrt(dt), np.where(y, opt.gate_young * dt, opt.max_speed / rate * dt))
+    gate = np.where(q, gate_est * np.sqrt(dt), np.where(y, opt.gate_young * dt, opt.max_speed / rate * dt))
     b = nobs == 1
     if b.any():
         est = np.flatnonzero(~b & (t0 == frame - 1))
@@ -182,6 +186,7 @@ def link_points(points: Points3D, rate: float, *, options: TrackOptions | None =
     tr = _Tracks()
     next_id = 0
     ratio, margin = opt.ambiguity_ratio, opt.ambiguity_margin
+    innov_ms = (opt.gate / opt.gate_sigmas) ** 2
     frames_with = np.flatnonzero(np.diff(off) > 0)
     for f in frames_with.tolist():
         a, b = int(off[f]), int(off[f + 1])
@@ -194,7 +199,8 @@ def link_points(points: Points3D, rate: float, *, options: TrackOptions | None =
                 tr.keep(alive)
         taken = np.zeros(n, dtype=bool)
         if tr.n:
-            pred, gate = _predict(tr, f, opt, rate)
+            pred, gate = _predict(tr, f, opt, rate, max(opt.gate, opt.gate_sigmas * np.sqrt(innov_ms)))
+            est_rows = (tr.nobs[:tr.n] >= 3) & (tr.t[:tr.n, 0] == f - 1)
             d2 = ((pred[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
             g2 = gate[:, None] ** 2
             cand = d2 < g2
@@ -213,6 +219,10 @@ def link_points(points: Points3D, rate: float, *, options: TrackOptions | None =
                     amb = (dr.min(axis=1) < lim) | (dc.min(axis=1) < lim)
                     good = ~amb
                     gr, gc = rows[good], cols[good]
+                    # Running mean square of the innovations of established tracks: the noise sets the gate.
+                    sel = est_rows[gr]
+                    if sel.any():
+                        innov_ms = 0.98 * innov_ms + 0.02 * float(np.mean(best[good][sel] ** 2))
                     owner[a + gc] = tr.ident[gr]
                     tr.update(gr, pts[gc], f)
                     taken[gc] = True
