@@ -171,7 +171,7 @@ def main(argv=None) -> int:
         err = np.linalg.norm(last.motion.world_positions() - truth_world, axis=-1).mean()
         rows.append((label + ": IK", F / last.report["solve_s"], last.report["marker_rms_m"], err))
         rows.append((label + ": whole call", F / wall, last.report["marker_rms_m"], err))
-        reports[label] = (last.report, wall)
+        reports[label] = (last, wall)
     last, solve_s = reports["mocap solve, smooth_window=0 (per-frame IK only)"]
     ratio = None
     if not args.no_opensim:
@@ -181,7 +181,6 @@ def main(argv=None) -> int:
         rows.append(("OpenSim InverseKinematicsTool (ball joints)", os_world.shape[0] / os_s, os_rms, os_err))
         ratio = (F / solve_s) / (os_world.shape[0] / os_s)
         cpu["OpenSim"] = opensim_cpu[-1]
-    last = reports["mocap solve, smooth_window=0 (per-frame IK only)"][0]
     lines = [
         f"Machine: {machine()}; {versions('numpy', 'jax', 'jaxlib', 'opensim')}.",
         f"Take: the built-in subject walking, {F} frames at 120 fps, {len(ms)} markers, 1 mm noise per axis "

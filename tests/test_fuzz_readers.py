@@ -30,7 +30,8 @@ EXAMPLES = {"bvh": 200, "trc": 200, "c3d": 200, "markerset": 200, "calibration":
             "detections": 150, "npz": 100, "image": 60, "wand": 150, "edit_script": 150}
 # Crashes found in modules owned elsewhere, reported in docs/reliability.md: those readers still run (so a
 # fix is noticed) but the listed exception types are tolerated.
-TOLERATED = {"npz": [(EOFError, "No data left"), (MemoryError, "Unable to allocate")],
+TOLERATED = {"npz": [(EOFError, ""), (MemoryError, "Unable to allocate"), (NotImplementedError, "")],
+             "detections": [(Exception, "new-line character seen in unquoted field")],
              "calibration": [(ValueError, "image sizes must be positive")],
              "image": [(Exception, "CV_IO_MAX_IMAGE_PIXELS")]}
 

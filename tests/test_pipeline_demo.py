@@ -34,10 +34,18 @@ def test_demo_small(tmp_path, capsys, monkeypatch):
 
 
 @pytest.mark.slow
-def test_demo_command(tmp_path, capsys):
+def test_demo_command(tmp_path):
     """The README's first command, as a user runs it (calibration from images included)."""
     missing = missing_stages("calibrate", "reconstruct", "solve")
     if missing:
         pytest.xfail("stage not available yet: " + "; ".join(missing))
-    assert main(["demo", str(tmp_path / "d")]) == 0
-    assert "MISSED" not in capsys.readouterr().out
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    # in its own process, as a user runs it (calibration forks workers: not from pytest's, where JAX runs)
+    r = subprocess.run([sys.executable, "-m", "cli.main", "demo", str(tmp_path / "d")], capture_output=True,
+                       text=True, cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr
+    assert "accuracy against the ground truth" in r.stdout and "report (HTML)" in r.stdout
+    assert "MISSED" not in r.stdout, r.stdout

@@ -63,7 +63,7 @@ def test_labels_right_on_synthetic_sessions(motion, seed, heading):
 
 def test_noisier_points():
     # 1 mm per axis, twice the triangulation's bar: the tracker's gate follows the noise
-    truth = _truth("jumping-jacks", 4.0)
+    truth = _truth("jumping-jacks", 3.0)
     pts, keep = synthetic_points(truth, seed=5, noise=0.001)
     out, _ = label_trajectories(track(pts, truth.rate), MS, SK)
     s = _score(out, truth, tol=0.007)

@@ -97,3 +97,20 @@ def test_bad_input(take, capsys, tmp_path):
     code, _, err = run(["solve", str(tmp_path / "x.txt"), "--skeleton", "s.bvh", "--markerset", "m.toml",
                         "-o", str(tmp_path / "o.bvh")], capsys)
     assert code == 2 and ".trc or .c3d" in err
+
+
+@pytest.mark.slow
+def test_fit_skeleton_writes_the_calibrated_files(take, capsys):
+    from mocap.io.bvh import read_bvh
+    from mocap.io.markerset_toml import read_markerset
+
+    d, motion = take
+    out = d / "fit.bvh"
+    code, _, err = run(["solve", str(d / "walk.trc"), "--skeleton", str(DATA_DIR / "skeleton.bvh"),
+                        "--markerset", str(DATA_DIR / "markerset.toml"), "-o", str(out), "--fit-skeleton"],
+                       capsys)
+    assert code == 0, err
+    sk = read_bvh(d / "fit.skeleton.bvh").skeleton
+    assert sk.names == motion.skeleton.names
+    assert len(read_markerset(d / "fit.markerset.toml")) == 39
+    assert read_bvh(out).n_frames == motion.n_frames

@@ -92,7 +92,12 @@ def run_case(case: Case, folder: Path, *, progress=None) -> dict:
             with open(folder / "session.toml", "a", encoding="utf-8") as f:
                 f.write('\n[calibration]\nuse = "truth"\n')
     t1 = time.perf_counter()
-    run = run_session(folder, progress=progress)
+    if case.calibration:  # the calibration forks workers: not from a process where JAX already runs
+        from mocap.pipeline.demo import _in_fresh_process
+
+        run = _in_fresh_process(run_session, folder, progress=progress)
+    else:
+        run = run_session(folder, progress=progress)
     t2 = time.perf_counter()
     ev = evaluate(folder / "output", folder)
     t3 = time.perf_counter()

@@ -1,34 +1,44 @@
 """Labelling: unlabelled trajectories named with a marker set and skeleton template.
 
 The template (`_label_template`): markers on one joint keep exact mutual distances (the marker set's
-offsets); any two markers stay within bounds given by the tree path between their joints.
+offsets); any two markers stay within bounds given by the tree path between their joints. The
+trajectories are cut into pieces where needed (swap repair) and every piece gets one label or none.
 
 1. **Seed**: the first window of ``seed_frames`` frames where at least ``seed_fraction`` of the marker
-   set is seen (on trajectories of ``seed_min_length`` frames or more). Labels are assigned to the
-   trajectories of the window by a depth-first search with forward checking (smallest domain first):
-   a pair of trajectories may carry a pair of labels only if their distance over the window matches
-   (robust median and 5-95 % spread: within ``tol_exact`` of the exact distance, or inside the bounds
-   within ``tol_bound``); a segment with three or more labelled markers must fit its template rigidly
-   (Kabsch, within ``tol_exact`` RMS), and a trunk segment (root to head) must stand within
-   ``upright_tolerance_deg`` of upright: together with the distances this fixes left and right and any
-   heading (the search is over every orientation about the vertical). Cost: 10 per label left out plus
-   the squared exact-distance errors in units of ``tol_exact``; branch and bound keeps the cheapest.
-2. **Propagation**: the other trajectories, longest first (real markers before stray ghosts), each get the
-   free label (not carried by another trajectory in any of its frames) that agrees with the labelled
-   markers over its frames: exact distances (median error under ``tol_exact``) and bounds (violated in
-   under 5 % of frames), and continuity with the label's samples before and after (no faster than
-   ``max_speed``). A label without exact evidence needs continuity. The best label must beat the second
-   by a margin, else the trajectory stays unlabelled. Trajectories with no evidence yet are retried
-   after the others.
-3. **Swap repair**: every labelled sample whose exact distances to its segment's other markers are off by
-   more than ``tol_exact`` for ``swap_min_frames`` frames or more splits its trajectory there; the pieces
-   are labelled again by step 2 (a piece that changes label counts as a swap repaired).
+   set is seen (on trajectories of ``seed_min_length`` frames or more). A pair of trajectories may carry
+   a pair of labels only if their distance over ``seed_stats_frames`` frames matches (median and 5-95 %
+   spread: within ``tol_exact`` of an exact distance with a spread under ``rigid_spread``, or inside the
+   bounds within ``tol_bound``). A branch-and-bound search over the segments with two or more markers
+   picks, per segment, the trajectories matching its exact distances (and, with three or more, a rigid
+   Kabsch fit within ``tol_exact``); distances cannot tell a mirror image, so a trunk segment (root to
+   head) must stand within ``upright_tolerance_deg`` of upright, the trunk must fit the rest template as
+   one body within ``trunk_tol`` and its segments turn less than ``trunk_twist_deg`` from one another,
+   and a limb marker on the wrong side of the trunk costs half a missing marker (cost: 10 per marker
+   left out plus the squared exact-distance errors in units of ``tol_exact``). Any heading works: the
+   search is over the data, not over angles. Labels the window does not determine (a segment whose
+   trajectories fit in another order as well, one marker of a segment alone) are dropped; single markers
+   are then given where a trajectory and a label are each other's only fit (bounds, side), repeatedly.
+2. **Propagation**, forward from the seed then backward, pieces of ``short_length`` frames or more before
+   shorter ones, pass after pass while labels are added: a piece gets the free label (carried by no other
+   piece in any of its frames) whose exact distances to the labelled markers of its segment fit (median
+   error under ``tol_exact``), whose bounds hold in 95 % of its frames, and whose prediction agrees: the
+   label's last sample before the piece (first after), moved by the rigid fit of up to six neighbour
+   markers (its segment's, then the adjacent segments') to the piece's first (last) frame, within
+   ``pred_tol`` plus ``pred_growth`` per frame of gap (up to ``pred_max_gap`` frames). Without exact
+   evidence the prediction must be within half its tolerance; short pieces (stray ghosts mostly) need
+   exact evidence within half of ``tol_exact``. The best label must beat the second by ``margin``.
+3. **Re-seeding** where long unlabelled pieces remain: the seed search over a window there, the labelled
+   pieces keeping their labels; then propagation near it.
+4. **Swap repair**: a labelled sample whose mean exact-distance error to its segment's other markers
+   exceeds ``tol_exact`` cuts its piece there; the part before keeps its label, the rest is labelled
+   again by steps 2-3 (a piece that changes label counts as a swap repaired).
 
 Output: `Markers` with the marker set's names in its order, NaN where unlabelled; ``residuals`` carried
-from the trajectories. Info: ``confidence`` per marker (0 to 1: samples-weighted mean over its pieces of
-1 - best cost / second cost, 1 where the label was the only candidate), ``trajectories`` (input),
-``used`` (labelled), ``unlabelled`` (dropped, ghosts mostly), ``unlabelled_samples``, ``swaps_repaired``,
-``seed_frame`` (0-based), ``labelled_fraction`` (of the input samples).
+from the trajectories. Info: ``confidence`` per marker (0 to 1, samples-weighted over its pieces: how far
+the chosen label's cost beats the second's, a quarter of the cost scale giving 1; 1 for the seed, 0.5 for
+re-seeded pieces), ``trajectories`` (input), ``used`` (labelled), ``unlabelled`` (ghosts mostly),
+``unlabelled_samples``, ``swaps_repaired``, ``seed_frame`` (0-based, -1 if none), ``labelled_fraction``
+(of the input samples).
 """
 
 from __future__ import annotations
@@ -53,9 +63,9 @@ class LabelOptions:
     seed_frames: frames of the seed window (trajectories seen in 80 % of it take part);
     seed_stats_frames: frames from the window's start over which pair distances are compared (markers
     on neighbouring segments can look rigid for a moment); rigid_spread: largest 5-95 % spread of the
-    distance of two markers on one joint over those frames; seed_fraction: share of the marker set that must be seen to
-    seed; seed_min_length: trajectories shorter than this do not take part in the seed; tol_exact: error
-    allowed on an exact (same-joint) distance; tol_bound: slack on the distance bounds;
+    distance of two markers on one joint over those frames; seed_fraction: share of the marker set that
+    must be seen to seed; seed_min_length: trajectories shorter than this do not take part in the seed;
+    tol_exact: error allowed on an exact (same-joint) distance; tol_bound: slack on the distance bounds;
     upright_tolerance_deg: tilt allowed for trunk segments at the seed; trunk_tol: largest distance of a
     trunk marker from the trunk's rigid fit to the rest template at the seed (the trunk bends little);
     trunk_twist_deg: largest rotation between two trunk segments at the seed; max_speed: continuity limit
@@ -609,8 +619,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _propagate(st: _State, order: list[int], counts: dict, near: tuple[int, int] | None = None) -> None:
-    """Label the pieces ``order`` (longest first), pass after pass while labels are added: a piece is
-    evaluated again only once a piece near it in time has been labelled."""
+    """Label the pieces ``order`` (in that order; long pieces first, then short ones), pass after pass
+    while labels are added: a piece is evaluated again only once a piece near it in time was labelled
+    (``near``: only the pieces near that window at first)."""
     opt = st.opt
     for min_len in (opt.short_length, opt.min_length):  # long pieces settle first, then short ones
         _passes(st, [p for p in order if st.pieces[p][3] < 0 and st.frames(p).size >= min_len], counts, near)

@@ -634,6 +634,8 @@ def _detections_cases() -> list[Case]:
         ("quote_unclosed", _sub(d, b"0,cam02,", b'0,"cam02,'), e, "an unclosed quote"),
         ("nul_byte", _sub(d, b"cam02,311", b"cam\x0002,311"), "any", "a NUL byte in a name"),
         ("header_only", d.split(b"\n", 1)[0] + b"\n", "any", "header only (no detections)"),
+        ("lone_cr", d.replace(b"\n", b"\r\n").replace(b"311.01", b"311\r.01"), e,
+         "CRLF file with a lone CR inside a field (found by fuzzing)"),
     ]
     return [Case("detections", f"{n}.csv", data, ex, what) for n, data, ex, what in c]
 
@@ -698,11 +700,24 @@ def _npz_cases() -> list[Case]:
          "an object array (pickle: refused)"),
         ("complex_x", with_(x=np.array([1 + 1j, 2, 3])), "any", "complex x"),
         ("frame_huge", with_(frame=np.array([0, 0, HUGE_FRAMES])), "any", "frame index 10^12"),
+        ("compression_unknown", _zip_method(valid, 99), e, "zip members with compression method 99"),
         ("npy_header_lies", _zip({"frame.npy": _npy_lying_header(), **{f"{k}.npy": _npy(v) for k, v in
                                                                       good.items() if k != "frame"}}), e,
          "an .npy header declaring 10^12 elements"),
     ]
     return [Case("npz", f"{n}.npz", data, ex, what) for n, data, ex, what in c]
+
+
+def _zip_method(data: bytes, method: int) -> bytes:
+    """``data`` (a zip) with every member's compression method set to ``method`` (local and central
+    headers)."""
+    b = bytearray(data)
+    for sig, off in ((b"PK\x03\x04", 8), (b"PK\x01\x02", 10)):
+        i = b.find(sig)
+        while i >= 0:
+            b[i + off:i + off + 2] = struct.pack("<H", method)
+            i = b.find(sig, i + 4)
+    return bytes(b)
 
 
 def _npy(a) -> bytes:
