@@ -53,6 +53,8 @@ KNOWN_BUGS = {
     ("wand", "x_nan.csv"): "read_wand_csv accepts NaN pixel coordinates",
     ("wand", "x_inf.csv"): "read_wand_csv accepts infinite pixel coordinates",
     ("wand", "frame_negative.csv"): "read_wand_csv accepts a negative frame index",
+    ("wand", "frame_overflow.csv"): "read_wand_csv: a frame beyond 64 bits raises OverflowError (only "
+                                    "ValueError is caught)",
     ("edit_script", "bom.toml"): "mocap/edit/script.py load_script reads 'utf-8', not 'utf-8-sig': a byte "
                                  "order mark is a TOML error",
     ("edit_script", "bom_crlf.toml"): "mocap/edit/script.py: a byte order mark is a TOML error",

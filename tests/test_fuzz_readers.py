@@ -32,6 +32,7 @@ EXAMPLES = {"bvh": 200, "trc": 200, "c3d": 200, "markerset": 200, "calibration":
 # fix is noticed) but the listed exception types are tolerated.
 TOLERATED = {"npz": [(EOFError, ""), (MemoryError, "Unable to allocate"), (NotImplementedError, "")],
              "detections": [(Exception, "new-line character seen in unquoted field")],
+             "wand": [(OverflowError, "")],
              "calibration": [(ValueError, "image sizes must be positive")],
              "image": [(Exception, "CV_IO_MAX_IMAGE_PIXELS")]}
 

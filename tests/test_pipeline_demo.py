@@ -16,6 +16,9 @@ def test_accuracy_table_marks_the_bars():
     assert "3D marker RMSE" in lines[1] and "0.300 mm" in lines[1] and "<= 0.5  ok" in lines[1]
     assert "99.000 %" in lines[2] and ">= 99.5  MISSED" in lines[2]
     assert "camera centre" not in text  # not evaluated: not shown
+    assert "after similarity" not in text
+    both = demo._table({"centre_mm_max": 50.0, "aligned_centre_mm_max": 1.0, "aligned_marker_rmse_mm": 0.4})
+    assert "after similarity: 3D marker RMSE" in both and "MISSED" in both  # the world frame is 50 mm off
 
 
 def test_demo_small(tmp_path, capsys, monkeypatch):

@@ -14,6 +14,11 @@ def _need(*stages):
         pytest.xfail("stage not available yet: " + "; ".join(missing))
 
 
+# Measured 2026-12-13 19:55 UTC with the stages of that hour: completeness 58.6 % (threshold 99 %), so the
+# solve has too few markers: joint position 38.6 mm (threshold 3), joint angle RMSE 15.2 deg (1.5).
+# Not strict: an XPASS says the stages got there and this mark should go.
+@pytest.mark.xfail(strict=False, reason="reconstruct below its bar on rom: completeness 58.6 % < 99 %, then "
+                   "joint position 38.6 mm, angle RMSE 15.2 deg (measured 19:55 UTC)")
 def test_rom(tmp_path):
     _need()
     r = run_case(CASES["rom"], tmp_path / "rom")

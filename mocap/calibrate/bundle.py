@@ -10,8 +10,8 @@ is exact and analytic (the derivative of R(rvec) v after Gallego & Yezzi 2015), 
 observations; the tests check it against JAX autodiff. The solver is Levenberg-Marquardt with a robust loss
 (iteratively reweighted); the board poses and wand frames are eliminated by the Schur complement, so each
 step solves one dense system in the free camera parameters (at most 15 per camera). Every observation
-touches one camera and one pose or frame, so all the blocks are accumulated with ``np.add.at``: no sparse
-matrix products and no Python loop over observations.
+touches one camera and one pose or frame, so all the blocks are accumulated with sorted segment sums
+(``np.add.reduceat``): no sparse matrix products and no Python loop over observations.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["BoardObs", "WandObs", "BAProblem", "bundle_adjust", "cam_vector", "rotation_matrix",
-           "board_residuals", "wand_residuals", "group_sigma"]
+           "board_residuals", "wand_residuals"]
 
 N_CAM = 15
 
@@ -29,26 +29,23 @@ N_CAM = 15
 @dataclass
 class BoardObs:
     """Board corner observations: cam (N,), pose (N,) index into the poses, obj (N, 3) board-frame
-    metres, xy (N, 2) px; weight (N,) optional, the inverse variance of each observation relative to the
-    others (None: all 1; see `bundle_adjust`)."""
+    metres, xy (N, 2) px."""
 
     cam: np.ndarray
     pose: np.ndarray
     obj: np.ndarray
     xy: np.ndarray
-    weight: np.ndarray | None = None
 
 
 @dataclass
 class WandObs:
     """Wand marker observations: cam (M,), frame (M,) index into the wand frames, offset (M,) metres along
-    the wand from its centre, xy (M, 2) px; weight (M,) optional, as for `BoardObs`."""
+    the wand from its centre, xy (M, 2) px."""
 
     cam: np.ndarray
     frame: np.ndarray
     offset: np.ndarray
     xy: np.ndarray
-    weight: np.ndarray | None = None
 
 
 @dataclass
@@ -180,23 +177,6 @@ def wand_residuals(cams, wv, d0, e1, e2, obs: WandObs, jac: bool = False):
     return r, Jc, JX @ dX
 
 
-def group_sigma(r: np.ndarray, group: np.ndarray, share: np.ndarray, *, k: float = 3.0) -> np.ndarray:
-    """(G,) noise per axis (px) of groups of 2D residuals r (N, 2) px, group (N,) in [0, G): the RMS per
-    axis with the degrees of freedom the fit took counted (share (G,): the parameters fitted to the group,
-    e.g. a board pose's 6 split over the cameras that see it), residuals beyond k x the group's median
-    2D error left out (outliers are the robust loss's business, not noise). NaN for empty groups."""
-    G = len(share)
-    e2 = np.sum(np.asarray(r, np.float64) ** 2, axis=1)
-    n = np.bincount(group, minlength=G).astype(np.float64)
-    ss = np.bincount(group, e2, minlength=G)
-    med = np.sqrt(ss / np.maximum(n, 1))  # an RMS first, then the gate around it
-    keep = e2 <= (k * med[group]) ** 2
-    n_k = np.bincount(group[keep], minlength=G).astype(np.float64)
-    ss_k = np.bincount(group[keep], e2[keep], minlength=G)
-    dof = np.maximum(2.0 * n_k - np.asarray(share, np.float64) * n_k / np.maximum(n, 1), 1.0)
-    return np.where(n > 0, np.sqrt(ss_k / dof), np.nan)
-
-
 def _basis(d: np.ndarray):
     """Two unit vectors (F, 3) orthogonal to unit d (F, 3) and to each other."""
     a = np.where(np.abs(d[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
@@ -297,12 +277,7 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
                   tol: float = 1e-10, verbose: int = 0):
     """Refine the free camera parameters, every board pose and every wand frame; returns
     (cams (C, 15), poses (P, 6), wand_c (F, 3), wand_d (F, 3) unit, info dict with residuals px per
-    observation, iterations, cost, seconds).
-
-    Observation weights w (``BoardObs.weight``, ``WandObs.weight``; 1 where None) scale each 2D residual
-    e (px) to sqrt(w) e before the robust loss (scale ``f_scale`` px): with w = (s / sigma)^2 for an
-    observation of noise sigma px per axis this is the maximum-likelihood weighting, and ``f_scale`` is
-    in pixels at the reference noise s."""
+    observation, iterations, cost, seconds)."""
     import time
 
     from scipy.linalg import cho_factor, cho_solve
@@ -315,12 +290,10 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
     order_b = order_w = None
     if b is not None and len(b.cam):
         order_b = np.lexsort((b.cam, b.pose))
-        b = BoardObs(b.cam[order_b], b.pose[order_b], b.obj[order_b], b.xy[order_b],
-                     None if b.weight is None else np.asarray(b.weight, np.float64)[order_b])
+        b = BoardObs(b.cam[order_b], b.pose[order_b], b.obj[order_b], b.xy[order_b])
     if w is not None and len(w.cam):
         order_w = np.lexsort((w.cam, w.frame))
-        w = WandObs(w.cam[order_w], w.frame[order_w], w.offset[order_w], w.xy[order_w],
-                    None if w.weight is None else np.asarray(w.weight, np.float64)[order_w])
+        w = WandObs(w.cam[order_w], w.frame[order_w], w.offset[order_w], w.xy[order_w])
     F = prob.wand_c.shape[0]
     d0 = prob.wand_d
     e1, e2 = _basis(d0) if F else (np.zeros((0, 3)), np.zeros((0, 3)))
@@ -339,19 +312,11 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
                 out.append(wand_residuals(cams, wv, d0, e1, e2, w, jac))
         return out
 
-    obs_w = [(b if kind == "b" else w).weight for kind, _ in parts]
-    obs_w = (np.concatenate([np.ones(len((b if kind == "b" else w).cam)) if x is None else x
-                             for (kind, _), x in zip(parts, obs_w, strict=True)])
-             if any(x is not None for x in obs_w) else None)
-
     def robust(res_list):
         r = np.concatenate([(x[0] if isinstance(x, tuple) else x) for x in res_list])
         e = np.linalg.norm(r, axis=1)
-        if obs_w is None:
-            wts, rho = _weights(e, loss, f_scale)
-            return wts, float(rho.sum())
-        wts, rho = _weights(e * np.sqrt(obs_w), loss, f_scale)  # the loss on the weighted residual
-        return wts * obs_w, float(rho.sum())
+        wts, rho = _weights(e, loss, f_scale)
+        return wts, float(rho.sum())
 
     cams = prob.cams.astype(np.float64).copy()
     poses = prob.poses.astype(np.float64).copy()

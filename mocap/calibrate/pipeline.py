@@ -35,7 +35,6 @@ class CalibrateOptions:
     robust_loss: str = "huber"  # scipy least_squares loss
     robust_scale_px: float = 1.0  # where the robust loss starts to bend
     max_iterations: int = 100  # bundle adjustment function evaluations
-    noise_weights: bool = True  # weight each board view and each camera's wand blobs by its noise
     wand_stride: int = 1  # use every n-th wand frame
     workers: int | None = None  # detection processes (default: the CPU count, at most 8)
     progress: bool = False  # tqdm progress bar on stderr
@@ -135,42 +134,6 @@ def _world_without_floor(T_cam, points_rig):
     T[:3, :3] = np.column_stack([x, y, up])
     T[:3, 3] = origin
     return T
-
-
-def _noise_weights(board_obs, wand_obs, info, C):
-    """The observations with weights (s / sigma)^2: sigma the noise per axis (px) of each (camera, board
-    view) and of each camera's wand blobs, measured from the adjustment's residuals (`group_sigma`), s
-    their median over all observations (so ``robust_scale_px`` keeps its meaning at the typical noise).
-    Corners found on a board seen edge-on, blurred or dim are several times noisier than those of a board
-    seen face-on (0.3-0.9 px against 0.05 px on `mocap synth` images), and the board corners several times
-    more precise than the wand's blobs: equal weights let the worst views pull the intrinsics."""
-    from mocap.calibrate.bundle import BoardObs, WandObs, group_sigma
-
-    sig_b = sig_w = None
-    if board_obs is not None:
-        g = board_obs.pose.astype(np.int64) * C + board_obs.cam
-        uniq, gi = np.unique(g, return_inverse=True)
-        n_g = np.bincount(gi).astype(np.float64)
-        pose_of = uniq // C
-        n_pose = np.bincount(pose_of, weights=n_g)  # observations of each pose, over its cameras
-        share = 6.0 * n_g / n_pose[pose_of]
-        sig_b = group_sigma(info["board_residuals"], gi, share)[gi]
-    if wand_obs is not None:
-        n_fr = np.bincount(wand_obs.frame).astype(np.float64)  # a frame's 5 parameters over its blobs
-        share = np.bincount(wand_obs.cam, 5.0 / n_fr[wand_obs.frame], minlength=C)
-        sig_w = group_sigma(info["wand_residuals"], wand_obs.cam, share)[wand_obs.cam]
-    allsig = np.concatenate([x for x in (sig_b, sig_w) if x is not None])
-    ref = float(np.median(allsig)) if len(allsig) else 1.0
-    floor = max(0.25 * ref, 1e-6)  # a tiny view's residuals can be near zero by chance
-
-    def w(sig):
-        return (ref / np.maximum(sig, floor)) ** 2
-
-    if board_obs is not None:
-        board_obs = BoardObs(board_obs.cam, board_obs.pose, board_obs.obj, board_obs.xy, w(sig_b))
-    if wand_obs is not None:
-        wand_obs = WandObs(wand_obs.cam, wand_obs.frame, wand_obs.offset, wand_obs.xy, w(sig_w))
-    return board_obs, wand_obs
 
 
 # ------------------------------------------------------------------------------------------- the stage
@@ -508,26 +471,16 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         wc0, wd0 = cen, d
     # the same adjustment twice: the extrinsics alone first (from a rough start, free intrinsics can run
     # off along their near-degeneracies), then everything from there; the second is kept only if it does
-    # not turn observations into outliers. Between the passes every board view (per camera) and every
-    # camera's wand blobs get the weight of their measured noise (`_noise_weights`).
+    # not turn observations into outliers
     ext = free.copy()
     ext[:, 6:] = False
     kw = {"loss": opt.robust_loss, "f_scale": opt.robust_scale_px, "max_nfev": opt.max_iterations}
     sol = bundle_adjust(BAProblem(cams, ext, poses, board_obs, wc0, wd0, wand_obs), **kw)
     seconds = sol[4]["seconds"]
     refined = False
-    weighted = False
-    if opt.noise_weights:
-        board_obs, wand_obs = _noise_weights(board_obs, wand_obs, sol[4], C)
-        weighted = True
     if refine and free[:, 6:].any():
         sol2 = bundle_adjust(BAProblem(sol[0], free, sol[1], board_obs, sol[2], sol[3], wand_obs), **kw)
         seconds += sol2[4]["seconds"]
-        if opt.noise_weights:  # the noise again, now without the start's intrinsics errors in it
-            board_obs, wand_obs = _noise_weights(board_obs, wand_obs, sol2[4], C)
-            sol2 = bundle_adjust(BAProblem(sol2[0], free, sol2[1], board_obs, sol2[2], sol2[3], wand_obs),
-                                 **kw)
-            seconds += sol2[4]["seconds"]
 
         def inliers(info):
             e = np.linalg.norm(np.concatenate([info["board_residuals"], info["wand_residuals"]]), axis=1)
@@ -536,9 +489,6 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         if inliers(sol2[4]) >= inliers(sol[4]) - max(3, 0.002 * len(sol[4]["board_residuals"]) +
                                                      0.002 * len(sol[4]["wand_residuals"])):
             sol, refined = sol2, True
-    elif weighted:
-        sol = bundle_adjust(BAProblem(sol[0], free, sol[1], board_obs, sol[2], sol[3], wand_obs), **kw)
-        seconds += sol[4]["seconds"]
     cams_f, poses_f, wc_f, wd_f, info = sol
     timings["bundle adjustment"] = seconds
 

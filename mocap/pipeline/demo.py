@@ -1,9 +1,9 @@
 """``mocap demo``: a small synthetic capture made and processed end to end, with its accuracy printed.
 
-Fixed seed, 6 cameras at 1024 x 544, a few seconds of a motion preset, board images, a floor board and a
-wand wave: every stage runs for real (calibrate from the images, reconstruct from unlabelled 2D
-detections, solve, export), then the outputs are compared with the ground truth and an HTML report is
-written. Progress goes to stderr (one line per step when it is not a terminal).
+Fixed seed, 8 cameras at 2048 x 1088 (the setting of the stage issues' bars), 4 s of a motion preset, 40
+board poses, a floor board and a 10 s wand wave: every stage runs for real (calibrate from the images,
+reconstruct from unlabelled 2D detections, solve, export), then the outputs are compared with the ground
+truth and an HTML report is written. Progress goes to stderr (one line per step when it is not a terminal).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 
 __all__ = ["DEMO_OPTIONS", "make_demo_session", "run_demo"]
 
-DEMO_OPTIONS = {"cameras": 6, "resolution": (1024, 544), "duration": 4.0, "calib_poses": 30,
+DEMO_OPTIONS = {"cameras": 8, "resolution": (2048, 1088), "duration": 4.0, "calib_poses": 40,
                 "wand_duration": 10.0, "seed": 0}
 
 # the stage issues' bars (docs/pipeline.md): what a good take reaches; the demo says how it compares
@@ -66,9 +66,11 @@ def _table(summary: dict) -> str:
     from mocap.pipeline.evaluate import _LABELS
 
     lines = [f"  {'metric':<48} {'value':>10}       {'bar':>8}"]
+    # the numbers in the true world frame only when the calibration's world frame is clearly off
+    world_off = (summary.get("centre_mm_max") or 0.0) > 10.0
     for key, label, unit, dec in _LABELS:
         v = summary.get(key)
-        if v is None:
+        if v is None or (key.startswith("aligned_") and key in BARS and not world_off):
             continue
         pct = unit == "%" and key != "focal_pct_max"
         shown = 100.0 * v if pct else v

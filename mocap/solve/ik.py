@@ -79,8 +79,9 @@ class IKOptions:
     move_tol: converged when an accepted step moves the markers by less than this (m, RMS over the
     weighted markers, from the linearisation);
     x_tol: or when its largest component is below this (rad or m).
-    chunk: frames per compiled batch (takes shorter than that use a power-of-two bucket); small_chunk
-    the batch of the frames that need more iterations.
+    chunk: frames per compiled batch; small_chunk the batch of the frames that need more iterations.
+    Small batches are the fastest on CPU (the working set stays in cache: 32 frames ran 3.5x faster
+    than 512 on the 2-core machine), and with both 32 a take compiles one shape only.
     """
 
     robust_scale: float = 0.03
@@ -89,12 +90,12 @@ class IKOptions:
     smooth_weight: float = 0.0
     smooth_translation_weight: float = 0.0
     first_iterations: int = 5
-    more_iterations: int = 8
+    more_iterations: int = 3
     max_iterations: int = 60
     move_tol: float = 1e-5
     x_tol: float = 1e-8
-    chunk: int = 512
-    small_chunk: int = 64
+    chunk: int = 32
+    small_chunk: int = 32
 
 
 @dataclass(frozen=True, eq=False)
@@ -657,7 +658,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     calls = 0
     if F == 0 or model.n_dofs == 0:
         return IKResult(q, t, iters, np.ones(F, bool), np.zeros(F), 0.0, 0.0, 0)
-    big = min(bucket(F, opts.small_chunk), opts.chunk)
+    big = min(bucket(F, min(opts.small_chunk, opts.chunk)), opts.chunk)
     todo = np.arange(F)
     n_iter = opts.first_iterations
     used = 0

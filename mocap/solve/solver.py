@@ -54,7 +54,7 @@ class SolveOptions:
     smooth_weight: float = 0.02
     smooth_translation_weight: float = 0.02
     max_iterations: int = 60
-    chunk: int = 512
+    chunk: int = 32
     initial: str = "auto"
     unit_check: float = 1.6
 

@@ -649,7 +649,9 @@ def _wand_cases() -> list[Case]:
          ("x_inf", _sub(d, b"1221.7009", b"inf"), e, "x infinite"),
          ("frame_negative", _sub(d, b"1,cam02", b"-1,cam02"), e, "negative frame"),
          ("unknown_camera", _sub(d, b"cam02", b"cam09"), e, "a camera not in the calibration"),
-         ("fields_short", _sub(d, b",300.5,200.25,0", b",300.5"), e, "a short row")]
+         ("fields_short", _sub(d, b",300.5,200.25,0", b",300.5"), e, "a short row"),
+         ("frame_overflow", _sub(d, b"1,cam02", b"99999999999999999999,cam02"), e,
+          "frame beyond 64 bits (found by fuzzing)")]
     return [Case("wand", f"{n}.csv", data, ex, what) for n, data, ex, what in c]
 
 
