@@ -35,6 +35,7 @@ class CalibrateOptions:
     robust_loss: str = "huber"  # scipy least_squares loss
     robust_scale_px: float = 1.0  # where the robust loss starts to bend
     max_iterations: int = 100  # bundle adjustment function evaluations
+    k3_reach: float = 0.6  # fit k3 only for cameras whose points reach this fraction of the image radius
     wand_stride: int = 1  # use every n-th wand frame
     workers: int | None = None  # detection processes (default: the CPU count, at most 8)
     progress: bool = False  # tqdm progress bar on stderr
@@ -49,6 +50,8 @@ class CalibrateOptions:
         if self.robust_loss not in ("linear", "huber", "soft_l1", "cauchy", "arctan"):
             raise UsageError(f"--robust-loss must be linear, huber, soft_l1, cauchy or arctan, "
                              f"not {self.robust_loss!r}")
+        if not 0.0 <= self.k3_reach <= 1.0:
+            raise UsageError(f"--k3-reach must be in [0, 1], not {self.k3_reach}")
         for name in ("min_views", "min_corners", "max_iterations", "wand_stride", "video_frames"):
             if getattr(self, name) < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be at least 1, not {getattr(self, name)}")
@@ -102,6 +105,32 @@ def _read_intrinsics(path, names):
         raise MocapError(f"{path}: no intrinsics for camera(s) {', '.join(missing)} "
                          f"(the file has {', '.join(rig.names)})")
     return rig
+
+
+def _reach(K, sizes, board_obs, wand_obs) -> np.ndarray:
+    """(C,) how far out each camera's calibration points (board corners and wand blobs) reach: the largest
+    distance of one from the principal point over that of the farthest image corner (0 without points).
+
+    k3 (the r^6 term) is told apart from k1 and k2 only by points far out: over radii up to a fraction q of
+    the image radius, the part of r^6 that r^2 and r^4 cannot mimic is tiny, and an error of k3 the points
+    cannot see grows as (1 / q)^7 toward the corners. On `mocap synth`'s default session (board corners
+    within 0.2-0.4 of the radius, wand blobs within 0.35-0.5) a free k3 ran off to -2.2 (true: within 0.01)
+    and the lens model was 60-720 px wrong at the image corners with the same fit inside the points' reach;
+    held at its start it is 1-11 px off there (mostly the principal point's error)."""
+    C = len(K)
+    reach = np.zeros(C)
+    pp = K[:, :2, 2]
+    w, h = sizes[:, 0].astype(np.float64), sizes[:, 1].astype(np.float64)
+    far = np.max(np.stack([np.hypot(cx, cy) for cx in (pp[:, 0], w - 1 - pp[:, 0])
+                           for cy in (pp[:, 1], h - 1 - pp[:, 1])]), axis=0)
+    for obs in (board_obs, wand_obs):
+        if obs is None or not len(obs.cam):
+            continue
+        r = np.linalg.norm(obs.xy - pp[obs.cam], axis=1)
+        m = np.zeros(C)
+        np.maximum.at(m, obs.cam, r)
+        reach = np.maximum(reach, m / np.maximum(far, 1.0))
+    return reach
 
 
 def _world_from_floor(T_floor_rig, spec):
@@ -469,6 +498,12 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         m_off = np.tile(sp, int(keep.sum()))
         wand_obs = WandObs(m_cam, m_fr, m_off, lxy[keep].reshape(-1, 2))
         wc0, wd0 = cen, d
+    # k3 only where the points reach far enough out (`_reach`): it is then held at its start
+    k3_held, reach = [], _reach(K, sizes, board_obs, wand_obs)
+    if refine:
+        for i in np.flatnonzero(free[:, 14] & (reach < opt.k3_reach)):
+            free[i, 14] = False
+            k3_held.append(names[i])
     # the same adjustment twice: the extrinsics alone first (from a rough start, free intrinsics can run
     # off along their near-degeneracies), then everything from there; the second is kept only if it does
     # not turn observations into outliers
@@ -536,6 +571,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         rc["wand_rms_px"] = _rms(wr[mw]) if mw.any() else None
         rc["rms_px"] = _rms(np.concatenate([br[mb], wr[mw]]))
         rc["fx"], rc["fy"], rc["cx"], rc["cy"] = (float(x) for x in cams_f[i, 6:10])
+        rc["reach"] = float(reach[i])
         rc["center_m"] = [float(x) for x in rig.centers[i]]
     timings["total"] = time.perf_counter() - t0
     report = {
@@ -545,7 +581,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         "wand_frames": int(len(wand_frames)), "wand_ends_flipped": int(n_flipped),
         "initialised_from": init_by, "root_camera": names[root], "world_frame": world,
         "floor": FLOOR_VIEW in pose_index, "intrinsics_refined": refined,
-        "coarse_intrinsics": coarse,
+        "coarse_intrinsics": coarse, "k3_held": k3_held,
         "bundle_adjustment": {k: info[k] for k in ("iterations", "evaluations", "cost", "status",
                                                    "parameters", "residuals")},
         "intrinsics_only": False, "timings": dict(timings),
