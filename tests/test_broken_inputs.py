@@ -41,8 +41,8 @@ KNOWN_BUGS = {
     ("npz", "empty.npz"): "mocap/io/detections.py: np.load's EOFError on an empty .npz is not caught",
     ("npz", "compression_unknown.npz"): "mocap/io/detections.py: zipfile's NotImplementedError (unsupported "
                                         "compression method or zip version) is not caught",
-    ("detections", "lone_cr.csv"): "mocap/io/detections.py _diagnose: csv.reader raises _csv.Error ('new-line "
-                                   "character seen in unquoted field') on a lone CR inside a row",
+    ("detections", "lone_cr.csv"): "mocap/io/detections.py _diagnose: csv.reader raises _csv.Error "
+                                   "('new-line character seen in unquoted field') on a lone CR in a row",
     ("npz", "npy_header_lies.npz"): "mocap/io/detections.py: an .npy header declaring 10^12 elements is "
                                     "allocated (MemoryError) instead of checked against the member's size",
     ("image", "huge_dims.png"): "mocap/reconstruct/blobs.py: cv2.imread raises cv2.error on a PNG "

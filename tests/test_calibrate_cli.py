@@ -127,7 +127,9 @@ def test_bundled_sample_session_few_board_views():
 def test_default_session_accuracy(tmp_path):
     """The issue's setting: `mocap synth` defaults (8 cameras, 2048x1088, 60 board poses, 20 s wand, floor).
     Bounds are what the method reaches (docs/calibration.md, "Measured accuracy"); the issue's bars for the
-    principal point (1 px), centres (1 mm) and orientations (0.02 deg) are not met yet."""
+    principal point (1 px), centres (1 mm) and orientations (0.02 deg) are not met: the same errors come
+    from ideal Gaussian detections on the same geometry (the board and wand cover the central third of the
+    images), so they are the data's estimation variance."""
     from mocap.calibrate import calibrate_session
     from mocap.calibrate.extrinsics import rotation_angle
     from mocap.synth.session import SynthOptions, make_session

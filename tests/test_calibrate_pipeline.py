@@ -11,7 +11,7 @@ from mocap.calibrate.detect import CameraViews, View
 from mocap.calibrate.extrinsics import rotation_angle
 from mocap.calibrate.pipeline import CalibrateOptions, calibrate, calibrate_views
 from mocap.calibrate.synthetic import synthetic_views
-from mocap.errors import MocapError
+from mocap.errors import MocapError, UsageError
 from mocap.synth.calibration_data import board_wave_poses, floor_pose
 from mocap.synth.rig import make_rig
 
@@ -38,7 +38,9 @@ def test_exact_recovery_without_noise(scene):
     det = synthetic_views(CHARUCO, rig, poses, noise_px=0.0)
     floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=0.0, names=["floor"],
                             min_visible=0.1)
-    r = calibrate_views(det, CHARUCO, floor=floor)
+    # the whole model, k3 too (by default k3 is held where the corners stay near the image centre, as here)
+    r = calibrate_views(det, CHARUCO, floor=floor, options=CalibrateOptions(k3_reach=0.0))
+    assert r.report["k3_held"] == []
     e = _errors(r.rig, rig)
     assert e["fx"] < 1e-6 and e["pp"] < 1e-3 and e["centre"] < 1e-5 and e["angle"] < 1e-5, e
     np.testing.assert_allclose(r.rig.dist, rig.dist, atol=1e-5)
@@ -67,6 +69,102 @@ def test_noise_floor_and_accuracy(scene):
     # a board-only wave of 40 poses leaves the principal point and tangential distortion correlated (see
     # docs/calibration.md): these bounds are loose; exactness is tested without noise above
     assert e["fx"] < 5e-3 and e["centre"] < 0.03 and e["angle"] < 1.0, e
+
+
+def _lens_error_px(rig, truth, c, reach):
+    """Largest difference (px) between the estimated and the true lens model (distortion times focal
+    length, the principal point's offset left out) over normalised radii from ``reach`` x the image corner's
+    to the corner itself, on rays in 16 directions."""
+    from mocap.camera_model import distort
+
+    w, h = truth.sizes[c]
+    K = truth.K[c]
+    r_c = np.hypot(max(K[0, 2], w - 1 - K[0, 2]) / K[0, 0], max(K[1, 2], h - 1 - K[1, 2]) / K[1, 1])
+    a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    r = np.linspace(reach, 1.0, 8)[:, None] * r_c
+    xn = np.stack([r * np.cos(a), r * np.sin(a)], axis=-1).reshape(-1, 2)
+    d = (distort(rig.dist[c], xn) - distort(truth.dist[c], xn)) * np.array([K[0, 0], K[1, 1]])
+    return float(np.linalg.norm(d, axis=1).max())
+
+
+def test_k3_held_where_the_points_do_not_reach_out(scene):
+    """Board corners and wand blobs within a third of the image radius cannot tell k3 from k1 and k2:
+    fitted anyway (0.1 px board, 0.2 px wand noise), k3 runs off to tens (true: 0.003-0.007) and the lens
+    model is wrong by ~1000 px and more at the image corners. By default such a camera's k3 is held (at 0,
+    its start) and named in the report: 10x closer there, and the same fit inside the points' reach."""
+    from mocap.synth.calibration_data import wand_detections, wand_wave
+
+    rig, poses = scene
+    det = synthetic_views(CHARUCO, rig, poses, noise_px=0.1, seed=1)
+    floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=0.1, seed=2, names=["floor"],
+                            min_visible=0.1)
+    sp = (0.0, 0.2, 0.5)
+    wd = wand_detections(rig, wand_wave(VMIN, VMAX, duration_s=6.0, fps=60, spacing=sp, seed=3), noise_px=0.2,
+                         seed=3)
+    kw = {"floor": floor, "wand": (wd.frame, wd.camera, wd.xy), "wand_spacing": sp}
+    r = calibrate_views(det, CHARUCO, **kw)
+    reach = np.array([c["reach"] for c in r.report["cameras"]])
+    assert np.all((reach > 0.2) & (reach < 0.4)), reach  # the points' radius over the image corner's
+    assert r.report["k3_held"] == list(rig.names) and np.all(r.rig.dist[:, 4] == 0.0)
+    free = calibrate_views(det, CHARUCO, **kw, options=CalibrateOptions(k3_reach=0.0))
+    assert free.report["k3_held"] == [] and np.abs(free.rig.dist[:, 4]).max() > 1.0
+    held_err = np.array([_lens_error_px(r.rig, rig, c, 0.5) for c in range(4)])
+    free_err = np.array([_lens_error_px(free.rig, rig, c, 0.5) for c in range(4)])
+    assert np.all(held_err < free_err / 3) and held_err.max() < free_err.max() / 10, (held_err, free_err)
+    # inside the points' reach both fit the same: holding k3 costs nothing there
+    assert abs(r.report["error_px"] - free.report["error_px"]) < 0.002
+    # the threshold is per camera
+    q = float(np.median(reach))
+    some = calibrate_views(det, CHARUCO, **kw, options=CalibrateOptions(k3_reach=q))
+    assert some.report["k3_held"] == [n for n, x in zip(rig.names, reach, strict=True) if x < q]
+    with pytest.raises(UsageError):
+        CalibrateOptions(k3_reach=1.5).validate()
+
+
+def _floor_frame_bound_deg(rig, noise_px):
+    """Cramer-Rao bound (deg, RMS of the 3D rotation error) of the floor board's orientation from its
+    corners alone, every camera's pose and lens known exactly: the best any world frame from it can do."""
+    from mocap.calibrate.bundle import BoardObs, board_residuals, cam_vector
+
+    floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=0.0, names=["floor"],
+                            min_visible=0.1)
+    P = CHARUCO.object_points()
+    cam = np.concatenate([np.full(len(v.ids), c) for c, n in enumerate(rig.names) for v in floor[n].views])
+    obj = np.concatenate([P[v.ids] for n in rig.names for v in floor[n].views])
+    obs = BoardObs(cam, np.zeros(len(cam), np.int64), obj, np.zeros((len(cam), 2)))
+    _, _, Jp = board_residuals(cam_vector(rig.K, rig.dist, rig.rvec, rig.tvec),
+                               np.concatenate(floor_pose(CHARUCO))[None], obs, jac=True)
+    cov = noise_px ** 2 * np.linalg.inv(np.einsum("nri,nrj->ij", Jp, Jp))
+    return float(np.degrees(np.sqrt(np.trace(cov[:3, :3]))))
+
+
+def test_floor_frame_at_the_floor_boards_noise_bound(scene, tmp_path):
+    """The world frame comes from the floor board adjusted jointly with every camera: with the lenses known,
+    its orientation error is at the bound of the floor corners' own noise (a 1.1 m board seen at grazing
+    angles from 3-5 m: 0.035 deg with 0.1 px here; a 0.01 deg tilt moves a camera 5 m away by 0.9 mm), and
+    what is left after the best rigid alignment is the rig's own error."""
+    from mocap.io.calibration_toml import write_calibration
+
+    rig, poses = scene
+    write_calibration(tmp_path / "truth.toml", rig)
+    bound = _floor_frame_bound_deg(rig, 0.1)
+    assert 0.02 < bound < 0.05, bound
+    errs = []
+    for seed in range(4):
+        det = synthetic_views(CHARUCO, rig, poses, noise_px=0.1, seed=seed)
+        floor = synthetic_views(CHARUCO, rig, [floor_pose(CHARUCO)], noise_px=0.1, seed=seed + 10,
+                                names=["floor"], min_visible=0.1)
+        r = calibrate_views(det, CHARUCO, floor=floor, intrinsics=tmp_path / "truth.toml",
+                            options=CalibrateOptions(refine_intrinsics=False))
+        # the rotation of the rigid transform that best aligns the estimated camera centres with the true ones
+        a, b = r.rig.centers - r.rig.centers.mean(0), rig.centers - rig.centers.mean(0)
+        U, _, Vt = np.linalg.svd(b.T @ a)
+        A = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        errs.append(np.degrees(np.arccos(np.clip((np.trace(A) - 1) / 2, -1, 1))))
+        aligned = (r.rig.centers - r.rig.centers.mean(0)) @ A.T + rig.centers.mean(0)
+        assert np.linalg.norm(aligned - rig.centers, axis=1).max() < 0.002  # the rig itself: 0.8-1.4 mm
+    errs = np.array(errs)
+    assert errs.max() < 2.5 * bound and np.sqrt(np.mean(errs ** 2)) < 1.5 * bound, (errs, bound)
 
 
 def test_checkerboard_reversed_corner_order(scene):

@@ -84,6 +84,25 @@ def test_ambiguous_link_ends_the_track():
     assert 0 not in owner[10:].tolist()  # it was not continued by either candidate
 
 
+def test_marker_split_in_two_points_is_tracked_again():
+    # One marker reconstructed twice (two camera pairs, 1 mm apart) in one frame, as LBHD at frame 63 of
+    # the 1 s jumping-jacks regression take: the track ends there, and from the next frame on the marker
+    # must be one track again (the two newborn duplicates used to contest the point's new track in every
+    # frame, so it never lived three frames and the marker was lost for the rest of the take).
+    frames = []
+    for f in range(40):
+        p = np.array([[f / 120.0, 0.0, 1.0]])
+        if f == 10:
+            p = np.array([[f / 120.0, 0.0005, 1.0], [f / 120.0, -0.0005, 1.0]])
+        frames.append(p)
+    pts = _points(frames)
+    owner = link_points(pts, 120.0)
+    assert (owner[:10] == 0).all()
+    after = owner[pts.frame >= 12]
+    assert (after >= 0).all() and np.unique(after).size == 1  # one track from frame 12 to the end
+    assert owner.max() == 1
+
+
 def test_clear_link_beside_a_ghost_is_kept():
     frames = []
     for f in range(20):

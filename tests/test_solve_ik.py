@@ -86,7 +86,7 @@ def test_normal_equations_match_autodiff(priors):
 
     q = jnp.asarray(_project_to_channels(sk, np.asarray(q)[None])[0])
     t = jnp.asarray([[0.1, -0.2, 1.0]])
-    geom = (jnp.asarray(sk.offsets), jnp.asarray(off, dtype=float))
+    geom = (jnp.asarray(sk.offsets), jnp.asarray(off, dtype=float), jnp.asarray([0.5, 0.2]))
     obs = jnp.asarray(rng.normal(0, 0.3, (len(mj), 3)))
     w = jnp.asarray(rng.uniform(0.5, 2.0, len(mj)))
     if not priors:
@@ -108,8 +108,7 @@ def test_normal_equations_match_autodiff(priors):
     lim = JointLimits(("ZXY", "XYZ", "ZXY", "XYZ", "XYZ"), np.ones((5, 3)), np.full((5, 3), -0.05),
                       np.full((5, 3), 0.05))  # tight: several active
     model = build_model(sk, mj, off, limits=lim)
-    b = _build(model, IKOptions(robust_scale=0.05, rest_prior=0.3, limit_weight=0.5, smooth_weight=0.5,
-                                smooth_translation_weight=0.2), True)
+    b = _build(model, IKOptions(robust_scale=0.05, rest_prior=0.3, limit_weight=0.5), True)
     qref = jnp.asarray(_project_to_channels(sk, quat_from_rotvec(rng.normal(0, 0.2, (1, 5, 3))))[0])
     tref = t + 0.05
     cost, h, g, wq = jax.jit(b["normal_equations"])(q, t, obs, w, qref, tref, geom)

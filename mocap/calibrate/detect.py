@@ -205,8 +205,9 @@ def _video_task(args):
 
 
 def _pool_map(fn, tasks, workers: int, progress: bool, desc: str):
-    """Results of fn over tasks, in order; in worker processes when workers > 1. The workers are forked
-    (spawning would re-import the caller's main script); they use only OpenCV and numpy."""
+    """Results of fn over tasks, in order; in worker processes when workers > 1. The workers come from a
+    fork server (a clean process): forking the caller directly can deadlock when it already runs OpenCV or
+    JAX threads (seen under pytest and in ``mocap run``)."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(tasks), desc=desc, unit="img", disable=not progress, leave=False)
@@ -220,7 +221,8 @@ def _pool_map(fn, tasks, workers: int, progress: bool, desc: str):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
             out = []
             for r in ex.map(fn, tasks, chunksize=max(1, len(tasks) // (workers * 8))):

@@ -227,9 +227,16 @@ def link_points(points: Points3D, rate: float, *, options: TrackOptions | None =
                     tr.update(gr, pts[gc], f)
                     taken[gc] = True
                     if amb.any():
-                        # End the ambiguous tracks now (their points start new tracks below).
+                        # End the ambiguous tracks now (their points start new tracks below), and the
+                        # unlinked tracks that contested their points too: left alive, such a track
+                        # (e.g. one of two newborn duplicates of a marker) contests the point's new
+                        # track in every following frame, and the marker is never tracked again.
                         keep = np.ones(tr.n, dtype=bool)
                         keep[rows[amb]] = False
+                        contest = cand[:, cols[amb]] & (d[:, cols[amb]] < lim[amb][None, :])
+                        linked = np.zeros(tr.n, dtype=bool)
+                        linked[gr] = True
+                        keep &= ~(contest.any(axis=1) & ~linked)
                         tr.keep(keep)
         new = np.flatnonzero(~taken)
         if new.size:

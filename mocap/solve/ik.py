@@ -322,7 +322,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
 
     prior_w = np.where((sk.parents >= 0) & joint_free, float(opts.rest_prior), 0.0)
     prior_w = jnp.asarray(prior_w)[:, None]
-    smooth_w = jnp.asarray(np.where(joint_free, float(opts.smooth_weight), 0.0))[:, None]
+    smooth_mask = jnp.asarray(joint_free, dtype=jnp.float64)[:, None]  # times the runtime weight
     lim = model.limits
     if lim is not None:
         lo = np.where(joint_free[:, None], lim.lower, -np.inf)
@@ -424,9 +424,9 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         qn = quat_mul(quat_mul(quat_from_rotvec(left), q), quat_from_rotvec(right))
         return qn / jnp.linalg.norm(qn, axis=-1, keepdims=True)
 
-    def prior_values(q, wq, d3, qref):
+    def prior_values(q, wq, d3, qref, sw):
         """(J, K) per-joint prior and limit residuals of the rotations after the slot step d3."""
-        return prior_terms(_apply_slots(q, wq, d3), qref)[0]
+        return prior_terms(_apply_slots(q, wq, d3), qref, sw)[0]
 
     def jl_inv(theta, v):
         """The inverse left Jacobian of SO(3) at rotation vectors theta (J, 3) applied to v (J, S, 3):
@@ -441,7 +441,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         tv = jnp.cross(th, v)
         return v - 0.5 * tv + c * jnp.cross(th, tv)
 
-    def prior_terms(qn, qref, left=None):
+    def prior_terms(qn, qref, sw, left=None):
         """Per-joint residuals (J, K) and, given each slot's rotation axis as a left increment in the
         parent frame (J, 3, 3), their Jacobian (J, K, 3): analytic (inverse left Jacobian of the
         logarithm; the Euler-rate matrix for the limits)."""
@@ -449,6 +449,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         vals = [prior_w * theta]
         jacs = [] if left is None else [prior_w[:, :, None] * jnp.swapaxes(jl_inv(theta, left), 1, 2)]
         if use_smooth:
+            smooth_w = smooth_mask * sw
             rel = quat_mul(quat_conj(qref), qn)
             phi = quat_to_rotvec(rel)
             vals.append(smooth_w * phi)
@@ -491,17 +492,17 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         else:
             data = jnp.sum(w * 0.5 * s2)
             wi = w
-        pv = prior_values(q, wq, jnp.zeros((J, 3)), qref)
+        pv = prior_values(q, wq, jnp.zeros((J, 3)), qref, geom[2][0])
         cost = data + 0.5 * jnp.sum(pv * pv)
         if use_smooth:
-            dt = (t - tref) * opts.smooth_translation_weight
+            dt = (t - tref) * geom[2][1]
             cost = cost + 0.5 * jnp.sum(dt * dt)
         return cost, (wq, wp, x, r, wi, pv)
 
     def cost_only(q, t, obs, w, qref, tref, geom):
         return evaluate(q, t, obs, w, qref, tref, geom)[0]
 
-    def linearise(q, t, aux, qref, tref):
+    def linearise(q, t, aux, qref, tref, geom):
         """H and g at (q, t) from its evaluation ``aux`` (no forward kinematics here)."""
         wq, wp, x, r, wi, pv = aux
         parent_q = jnp.concatenate([wq, jnp.array([[1.0, 0.0, 0.0, 0.0]])])[dof_parent]
@@ -510,20 +511,20 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
                       jnp.where(k_own[:, None], quat_apply(own_q, axis), quat_apply(parent_q, axis)))
         h, g = dense_normal_equations(x, r, wi, wp, a)
         # Per-joint priors and limits: their Jacobian with respect to each joint's 3 slots.
-        _, jp = prior_terms(q, qref, slot_left_axes(q, wq))  # (J, K, 3)
+        _, jp = prior_terms(q, qref, geom[2][0], slot_left_axes(q, wq))  # (J, K, 3)
         hb = jnp.einsum("jks,jkt->jst", jp, jp).reshape(-1)
         gb = jnp.einsum("jks,jk->js", jp, pv).reshape(-1)
         h = h.at[pi, pj].add(hb[ps])
         g = g.at[gdof].add(gb[gsel])
         if use_smooth:
-            sw2 = opts.smooth_translation_weight ** 2
+            sw2 = geom[2][1] ** 2
             h = h.at[trans_dof, trans_dof].add(sw2)
             g = g.at[trans_dof].add(sw2 * (t - tref).reshape(-1)[trans_slot])
         return h, g
 
     def normal_equations(q, t, obs, w, qref, tref, geom):
         cost, aux = evaluate(q, t, obs, w, qref, tref, geom)
-        h, g = linearise(q, t, aux, qref, tref)
+        h, g = linearise(q, t, aux, qref, tref, geom)
         return cost, h, g, aux[0]
 
     def one_frame(q, t, obs, w, qref, tref, n_iter, lam0, geom):
@@ -533,7 +534,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
 
         def body(_, state):
             q, t, lam, cost, aux, done, iters = state
-            h, g = linearise(q, t, aux, qref, tref)
+            h, g = linearise(q, t, aux, qref, tref, geom)
             damp = lam * (jnp.diag(h) + 1e-9 * (1.0 + jnp.max(jnp.diag(h))))
             chol = jnp.linalg.cholesky(h + jnp.diag(damp) + 1e-12 * eye)
             step = -jax.scipy.linalg.cho_solve((chol, True), g)
@@ -576,7 +577,7 @@ def _compiled(model_key, model_ref, opts: IKOptions, use_smooth: bool, batch: in
     t0 = time.perf_counter()
     spec = (jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)), jnp.zeros((batch, M, 3)),
             jnp.zeros((batch, M)), jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)),
-            jnp.int64(1), jnp.zeros(batch), (jnp.zeros((J, 3)), jnp.zeros((M, 3))))
+            jnp.int64(1), jnp.zeros(batch), (jnp.zeros((J, 3)), jnp.zeros((M, 3)), jnp.zeros(2)))
     compiled = f.lower(*spec).compile()
     return compiled, time.perf_counter() - t0
 
@@ -602,7 +603,7 @@ def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: in
     hit = _compiled.cache_info().hits
     # Only the kernel's settings key the compiled function (not the iteration counts or chunk sizes).
     kernel_opts = replace(opts, first_iterations=0, more_iterations=0, max_iterations=0, chunk=0,
-                          small_chunk=0)
+                          small_chunk=0, smooth_weight=0.0, smooth_translation_weight=0.0)
     fn, secs = _compiled(model.key, _Ref(model), kernel_opts, use_smooth, batch)
     return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
 
@@ -642,13 +643,15 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     obs = np.where(vis[..., None], obs, 0.0)
     q = np.array(rotations, np.float64, copy=True)
     t = np.array(positions, np.float64, copy=True)
+    # One kernel serves both passes: the temporal prior's weights are arguments (0 in a plain pass).
     use_smooth = reference is not None and (opts.smooth_weight > 0 or opts.smooth_translation_weight > 0)
+    weights = np.array([opts.smooth_weight, opts.smooth_translation_weight] if use_smooth else [0.0, 0.0])
     if use_smooth:
         qref = np.asarray(reference[0], np.float64)
         tref = np.asarray(reference[1], np.float64)
     else:
         qref, tref = q, t
-    geom = (np.asarray(sk.offsets, np.float64), np.asarray(model.marker_offsets, np.float64))
+    geom = (np.asarray(sk.offsets, np.float64), np.asarray(model.marker_offsets, np.float64), weights)
     lam = np.full(F, 1e-3)
     iters = np.zeros(F, np.int64)
     done = np.zeros(F, bool)
@@ -665,7 +668,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     while todo.size and used < opts.max_iterations:
         n_iter = min(n_iter, opts.max_iterations - used)
         size = opts.small_chunk if todo.size <= opts.small_chunk else big
-        fn, secs = compiled_solver(model, opts, use_smooth, size)
+        fn, secs = compiled_solver(model, opts, True, size)
         compile_s += secs
         t0 = time.perf_counter()
         for start in range(0, todo.size, size):
