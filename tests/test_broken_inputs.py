@@ -110,7 +110,9 @@ def _check_failure(rc, err, dt, path: Path, argv, output: Path | None = None):
     assert rc in (1, 2), (argv, rc, err)
     assert len(lines) == 1, (argv, err)
     assert "Traceback" not in err and "internal error" not in err, (argv, err)
-    named = [str(path), path.parent.name] + ([str(output)] if output is not None else [])
+    # A session is named by its folder (or its session.toml); an image by its path or its camera folder.
+    folder = [str(path.parent)] if path.name == "session.toml" or path.name.startswith("frame_") else []
+    named = [str(path)] + folder + ([str(output)] if output is not None else [])
     assert any(n in lines[0] for n in named), (argv, err)
     assert len(lines[0]) < 600, (argv, err)
     assert dt < MAX_SECONDS, (argv, dt)
@@ -164,8 +166,14 @@ def _read(case, path: Path, valid: Path):
         from mocap.io.detections import read_detections
 
         return read_detections(path)
-    if f in ("wand", "edit_script"):
-        return mb.READERS[f](path.read_bytes(), path.parent)
+    if f == "wand":
+        from mocap.calibrate.wand import read_wand
+
+        return read_wand(path, ["cam01", "cam02"])
+    if f == "edit_script":
+        from mocap.edit.script import load_script
+
+        return load_script(path)
     if f == "image":
         from mocap.reconstruct.blobs import read_image_frames
 
@@ -200,7 +208,8 @@ def test_reader(case, corpus, tmp_path):
         msg = str(e)
         assert case.expect in ("error", "any"), (case.name, msg)
         assert "\n" not in msg and len(msg) < 600, msg
-        assert str(path) in msg or path.parent.name in msg, msg
+        folder = path.name == "session.toml" or path.name.startswith("frame_")
+        assert str(path) in msg or (folder and str(path.parent) in msg), msg
     else:
         assert case.expect in ("ok", "any"), f"{case.fmt}/{case.name} ({case.what}) accepted: {result!r:.300}"
     assert time.perf_counter() - t < MAX_SECONDS

@@ -190,3 +190,43 @@ def test_bars_on_longer_takes(motion):
     assert rec2 >= 0.995 and rec3 >= 0.997
     assert ghosts < 0.001
     assert rms < 1.2e-3  # the noise's Cramer-Rao level (0.9 mm on walk); the issue's 0.5 mm is below it
+
+
+def test_two_camera_marker_beside_a_stray_blob_on_its_epipolar_line(walk):
+    # A marker seen by two cameras only for 40 frames, and in a third camera a stray blob exactly on the
+    # epipolar line of its first view (the projection of a point 30 cm farther along that ray): the
+    # stray pair has a smaller residual than the marker's own, noisy pair, so by mutual best pairs the
+    # marker was lost for all 40 frames (jumping-jacks 1 s: RUPA, 17 frames). Only the marker's own pair
+    # continues its trajectory.
+    from mocap.camera_model import project_points
+    from mocap.detections import Detections
+
+    rig, X, det, info = walk
+    mk, f0, f1 = 0, 40, 80
+    span = (det.frame >= f0) & (det.frame < f1) & (info["marker"] == mk)
+    cams = np.unique(det.camera[span])
+    c0, c1, c2 = (int(c) for c in cams[:3])
+    drop = span & ~np.isin(det.camera, [c0, c1])
+    fr = np.arange(f0, f1)
+    centre = rig.centers[c0]
+    ray = X[fr, mk] - centre
+    far = X[fr, mk] + 0.3 * ray / np.linalg.norm(ray, axis=1, keepdims=True)
+    stray = project_points(rig, far, camera=c2)
+    keep = ~drop
+
+    def found(with_stray):
+        n = fr.size if with_stray else 0
+        d2 = Detections(np.concatenate([det.frame[keep], fr[:n]]),
+                        np.concatenate([det.camera[keep], np.full(n, c2)]),
+                        np.concatenate([det.xy[keep], stray[:n]]), det.camera_names)
+        xn = undistort_detections(rig, d2.camera, d2.xy)
+        r = correspond(rig, d2.frame, d2.camera, d2.xy, xn, X.shape[0])
+        d = np.linalg.norm(r.xyz[:, None] - X[r.frame], axis=2)
+        assert (d.min(axis=1) < 0.01).all()  # no ghost: the stray pair continues nothing
+        out = np.zeros(X.shape[0], bool)
+        out[r.frame[d[:, mk] < 0.01]] = True
+        return out[f0:f1]
+
+    alone = found(False)
+    assert alone.sum() >= 20  # the stretch is reachable (the views' own holes cut it)
+    assert (found(True) == alone).all()

@@ -14,11 +14,11 @@ def _need(*stages):
         pytest.xfail("stage not available yet: " + "; ".join(missing))
 
 
-# Measured 2026-12-13 19:55 UTC with the stages of that hour: completeness 98.09 % (bar 99.5 %, threshold
-# 99 %): reconstruct's labelling leaves markers of the raised arms unlabelled; everything else within bars.
-# Not strict: an XPASS says the stage got there and this mark should go.
-@pytest.mark.xfail(strict=False, reason="reconstruct below its bar on jumping-jacks: completeness 98.1 % "
-                   "< 99 % (measured 19:55 UTC); see the comment above")
+# Was an xfail (completeness 98.09 % at 19:55 UTC; labels were all right, the samples missing were in no
+# trajectory): LBHD was reconstructed twice at frame 63 and the tracker lost it for the rest of the take
+# (58 frames), and RUPA / RELB, seen by two cameras only, lost 17 / 15 frames to a stray blob on their
+# epipolar lines. Fixed in tracking and in the two-camera pairing; measured 20:14 UTC: completeness 100 %,
+# labels 100 %, ghosts 0, marker RMSE 0.62 mm, joint position 0.37 mm, joint angle RMSE 0.55 deg.
 def test_jumping_jacks(tmp_path):
     _need()
     r = run_case(CASES["jumping-jacks"], tmp_path / "jumping_jacks")

@@ -10,15 +10,18 @@ from camera_helpers import look_at_pose
 
 from mocap.calibrate.boards import parse_board
 from mocap.cameras import CameraRig
-from mocap.synth.board_render import BACKGROUND, render_board_view
+from mocap.synth.board_render import BACKGROUND, render_board_view, visible_corners
 from mocap.synth.calibration_data import (
     DEFAULT_WAND_SPACING,
+    board_close_poses,
     board_wave_poses,
+    calibration_board_poses,
     floor_pose,
     format_wand_csv,
     read_wand_csv,
     render_calibration_images,
     wand_detections,
+    wand_volume,
     wand_wave,
     write_wand_csv,
 )
@@ -64,6 +67,70 @@ def test_board_wave_poses():
     assert not np.array_equal(poses[0][1], other[0][1])
     with pytest.raises(ValueError):
         board_wave_poses(HI, LO)
+
+
+def image_cells(uv, size, nx=8, ny=4):
+    """Fraction of an nx x ny grid of image cells that the pixels ``uv`` (N, 2) hit."""
+    ix = np.clip((uv[:, 0] / size[0] * nx).astype(int), 0, nx - 1)
+    iy = np.clip((uv[:, 1] / size[1] * ny).astype(int), 0, ny - 1)
+    return len(set(zip(ix.tolist(), iy.tolist(), strict=True))) / (nx * ny)
+
+
+def test_board_close_poses_fill_each_cameras_image():
+    rig = ring_rig()
+    for c in range(rig.n_cameras):
+        poses = board_close_poses(SPEC, rig, c, 9, seed=2)
+        assert len(poses) == 9
+        uvs = []
+        centre_cam = -rotation((rig.rvec[c], None)).T @ rig.tvec[c]
+        for p in poses:
+            uv, ok = visible_corners(SPEC, rig, c, p)
+            assert ok.mean() >= 0.75  # fully or mostly in this camera's view
+            uvs.append(uv[ok])
+            R = rotation(p)
+            mid = R @ [SPEC.size[0] / 2, SPEC.size[1] / 2, 0] + p[1]
+            sight = (mid - centre_cam) / np.linalg.norm(mid - centre_cam)
+            angle = np.degrees(np.arccos(sight @ R[:, 2]))  # board z: away from the printed face
+            assert 20.0 - 1e-6 <= angle <= 50.0 + 1e-6  # tilted, printed face toward the camera
+            assert np.linalg.norm(mid - centre_cam) < 1.5  # close: the 0.7 m board fills the image
+        uv = np.concatenate(uvs)
+        pp = rig.K[c, :2, 2]
+        assert image_cells(uv, rig.sizes[c]) >= 0.75  # the corners spread over the whole image ...
+        assert np.linalg.norm(uv - pp, axis=1).max() / np.linalg.norm(pp) > 0.7  # ... toward its corners
+    again = board_close_poses(SPEC, rig, 1, 9, seed=2)
+    same = board_close_poses(SPEC, rig, 1, 9, seed=2)
+    assert np.array_equal(np.stack(again), np.stack(same))
+    assert not np.array_equal(np.stack(again), np.stack(board_close_poses(SPEC, rig, 1, 9, seed=3)))
+    assert board_close_poses(SPEC, rig, 0, 0) == []
+
+
+def test_calibration_board_poses_split():
+    rig = ring_rig()
+    poses, owner = calibration_board_poses(LO, HI, rig, SPEC, 30, seed=1)
+    assert len(poses) == len(owner) == 30
+    assert owner == [-1] * 6 + [0] * 6 + [1] * 6 + [2] * 6 + [3] * 6  # a fifth waved, the rest per camera
+    wave = board_wave_poses(LO, HI, 6, 60.0, seed=1, spec=SPEC)
+    assert np.array_equal(np.stack(poses[:6]), np.stack(wave))
+    assert np.array_equal(np.stack(poses[6:12]), np.stack(board_close_poses(SPEC, rig, 0, 6, seed=1)))
+    _, owner = calibration_board_poses(LO, HI, rig, SPEC, 7, seed=1)
+    assert owner == [-1, 0, 0, 1, 1, 2, 3]
+
+
+def test_wand_volume_lets_every_camera_see_the_wand_across_its_image():
+    rig = ring_rig()
+    lo, hi = wand_volume(rig, LO, HI)
+    assert np.all(lo <= LO) and np.all(hi >= HI) and lo[2] == LO[2] and hi[2] == pytest.approx(2.4)
+    corner = np.hypot(*(hi - lo)[:2]) / 2
+    assert corner == pytest.approx(0.8 * 5.0)  # its corners 0.8 of the way to the (nearest) camera
+    old = wand_detections(rig, wand_wave(LO, HI, 20.0, 60.0, seed=1), noise_px=0.0)
+    new = wand_detections(rig, wand_wave(lo, hi, 20.0, 60.0, seed=1), noise_px=0.0)
+    for c in range(rig.n_cameras):
+        before = image_cells(old.xy[old.camera == c], rig.sizes[c])
+        after = image_cells(new.xy[new.camera == c], rig.sizes[c])
+        assert after >= 0.35 and after > 1.4 * before, (c, before, after)
+    assert len(new) > 0.5 * new.frame.max() * 3 * rig.n_cameras  # most markers seen by most cameras
+    big = wand_volume(rig, (-9, -9, 0), (9, 9, 3))
+    assert np.array_equal(big[0], [-9, -9, 0]) and np.array_equal(big[1], [9, 9, 3])  # never smaller
 
 
 def test_floor_pose_sets_the_world_frame():

@@ -321,15 +321,41 @@ def _correspond_block(rig: CameraRig, frame, camera, xy, xn, *, epipolar_px, rep
         rows = rows[r.assignment < 0]
         if rows.size == 0 or r.stats["points"] == 0:
             break
-    if rows.size and (min_cameras <= 2 or two_camera_gate > 0):
+    if rows.size and min_cameras <= 2:
         r = _two_view_points(rig, frame[rows], camera[rows], xy[rows], xn[rows], epipolar_px, max_residual_px,
-                             iterations, mutual=min_cameras > 2)
-        if min_cameras > 2:  # only where they continue a trajectory of points
-            keep = _bridges(r, np.concatenate([q.frame for q, _ in parts]),
-                            np.concatenate([q.xyz for q, _ in parts]), two_camera_gate)
-            r = _select_points(r, keep)
+                             iterations)
         parts.append((r, rows))
         stats["two_camera_points"] = int(len(r.frame))
+    elif rows.size and two_camera_gate > 0:  # only where they continue a trajectory of points
+        # First each blob's mutual best pair; then, among the blobs left, every pair: a marker's blob whose
+        # best pair is with a stray blob of another camera (a point that continues nothing) was lost for
+        # as long as that blob lay on its epipolar line (jumping-jacks 1 s: RUPA for 17 frames, RELB for
+        # 15). The trajectory check decides; a blob in two accepted pairs keeps the one of lower residual.
+        n_two = 0
+        for every in (False, True):
+            r = _two_view_points(rig, frame[rows], camera[rows], xy[rows], xn[rows], epipolar_px,
+                                 max_residual_px, iterations, mutual=not every, every=every)
+            keep = _bridges(r, np.concatenate([q.frame for q, _ in parts]),
+                            np.concatenate([q.xyz for q, _ in parts]), two_camera_gate)
+            k = np.flatnonzero(keep)
+            if every and k.size:
+                vk = np.sort(r.views[k], axis=1)[:, -2:]  # the two blobs of each accepted pair
+                blob, pair = vk.ravel(), np.repeat(k, 2)
+                o = np.lexsort((r.residual[pair], blob))
+                first = np.ones(o.size, bool)
+                first[1:] = blob[o][1:] != blob[o][:-1]
+                best = np.full(rows.size, -1, np.int64)
+                best[blob[o][first]] = pair[o][first]
+                keep[k] = (best[vk[:, 0]] == k) & (best[vk[:, 1]] == k)
+            if not keep.any():
+                continue
+            r = _select_points(r, keep)
+            parts.append((r, rows))
+            n_two += len(r.frame)
+            rows = rows[r.assignment < 0]
+            if rows.size == 0:
+                break
+        stats["two_camera_points"] = n_two
     stats["detections"] = int(N)
     fr = np.concatenate([r.frame for r, _ in parts])
     order = np.argsort(fr, kind="stable")
@@ -391,13 +417,14 @@ def _all_pairs(rig, frame, camera, xn, epipolar_px, dirs=None):
 
 
 def _two_view_points(rig, frame, camera, xy, xn, epipolar_px, max_residual_px, iterations,
-                     mutual: bool = False):
+                     mutual: bool = False, every: bool = False):
     """Points seen by two cameras only: epipolar pairs whose two blobs have no other candidate in any
     camera (an unambiguous pair), or with ``mutual`` each blob's best pair (smallest residual) where it is
-    also the other blob's best; triangulated and checked by their residual."""
+    also the other blob's best, or with ``every`` all pairs (a blob may be in several); triangulated and
+    checked by their residual."""
     N, C = frame.shape[0], rig.n_cameras
     ea, eb = _all_pairs(rig, frame, camera, xn, epipolar_px)
-    if not mutual:
+    if not mutual and not every:
         cnt = np.bincount(np.concatenate([ea, eb]), minlength=N)
         ok = (cnt[ea] == 1) & (cnt[eb] == 1)
         ea, eb = ea[ok], eb[ok]

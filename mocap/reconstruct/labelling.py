@@ -43,7 +43,7 @@ re-seeded pieces), ``trajectories`` (input), ``used`` (labelled), ``unlabelled``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -102,8 +102,6 @@ class LabelOptions:
     pred_tol: float = 0.03
     pred_growth: float = 0.0005
     pred_max_gap: int = 60
-    frame_fraction: float = 0.8
-    frame_max_nodes: int = 1500
 
 
 def _kabsch_rms(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray]:
@@ -728,62 +726,9 @@ def _reseed(st: _State, order: list[int], counts: dict) -> None:
                 return
 
 
-def _label_frames(st: _State, frame: np.ndarray, xyz: np.ndarray) -> tuple[int, int]:
-    """Frame-by-frame labelling where the trajectories failed: in each frame where fewer than
-    ``frame_fraction`` of its points carry a label (markers too fast for any tracker, e.g. 1 m between
-    frames: every track lives a few frames), the seed search runs on that frame's points alone (``frame``,
-    ``xyz``: every reconstructed point, (N,) and (N, 3), also those in no trajectory), the labels already
-    given fixed; a new label is kept only where its segment's exact distances hold in that frame (the
-    consistency check of the swap repair). Returns (frames searched, samples labelled)."""
-    opt, tpl = st.opt, st.tpl
-    n_f, m = st.lp.shape[:2]
-    ok = (frame >= 0) & (frame < n_f) & np.isfinite(xyz).all(axis=1)
-    frame, xyz = frame[ok], xyz[ok]
-    n_pts = np.bincount(frame, minlength=n_f)[:n_f]
-    n_lab = np.isfinite(st.lp).all(axis=-1).sum(axis=1)
-    todo = np.flatnonzero((n_pts >= 3) & (n_lab < opt.frame_fraction * np.minimum(n_pts, m)))
-    if not todo.size:
-        return 0, 0
-    order = np.argsort(frame, kind="stable")
-    off = np.concatenate([[0], np.cumsum(n_pts)])
-    xyz = xyz[order]
-    new = np.zeros((n_f, m), dtype=bool)
-    strict = replace(opt, max_nodes=opt.frame_max_nodes)
-    loose = replace(strict, upright_tolerance_deg=180.0, trunk_tol=np.inf, trunk_twist_deg=180.0)
-    for f in todo.tolist():  # only the frames the trajectories failed in: one small search each
-        p = xyz[off[f]:off[f + 1]]
-        lab = np.flatnonzero(np.isfinite(st.lp[f]).all(axis=-1))
-        fixed = np.full(p.shape[0], -1, dtype=np.int64)
-        if lab.size:
-            dd = np.linalg.norm(p[:, None] - st.lp[f, lab][None], axis=-1)
-            hit = dd.min(axis=1) < 1e-9
-            fixed[hit] = lab[np.argmin(dd[hit], axis=1)]
-        asg = _Seed(tpl, strict, p[None], fixed).solve()
-        # The trunk's checks against mirror images (upright, one body, little twist) reject true extreme
-        # poses (rom: the head turned 98 degrees from the chest and tilted 64): a label is kept only
-        # where the search without them agrees, so a pose they misjudge is left unlabelled, not swapped.
-        alt = _Seed(tpl, loose, p[None], fixed).solve()
-        asg = np.where(asg == alt, asg, -1)
-        for a in np.flatnonzero(asg >= 0):
-            k = int(asg[a])
-            if fixed[k] >= 0 or np.isfinite(st.lp[f, a]).all():
-                continue
-            st.lp[f, a] = p[k]
-            new[f, a] = True
-    # Keep only what the segment's exact distances confirm (two markers exchanged agree with each other
-    # but not with a third; a segment seen with one marker has no such check and its label stays).
-    err = _segment_errors(st)
-    bad = new & (err > opt.tol_exact)
-    st.lp[bad] = np.nan
-    return int(todo.size), int((new & ~bad).sum())
-
-
 def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton, *,
-                       options: LabelOptions | None = None, points=None) -> tuple[Markers, dict]:
+                       options: LabelOptions | None = None) -> tuple[Markers, dict]:
     """Label the trajectories ``tracks`` (metres, e.g. from `track`) with ``markerset`` on ``skeleton``.
-
-    ``points``: the `Points3D` the trajectories were linked from (optional): in frames where the
-    trajectories carry too few labels, their points are labelled frame by frame (`_label_frames`).
 
     Returns (Markers named as the marker set, in its order, NaN where no trajectory carries the label;
     residuals from ``tracks``; filled None) and an info dict (see the module docstring)."""
@@ -858,10 +803,6 @@ def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton
         _propagate(st, new_pieces, counts)
     order = sorted(range(len(st.pieces)), key=lambda p: st.pieces[p][1])
     _reseed(st, order, counts)
-    n_tracked = int(np.isfinite(st.lp).all(axis=-1).sum())  # labelled samples of the trajectories
-    frames_searched = frame_samples = 0
-    if points is not None and len(points) and st.lp.size:
-        frames_searched, frame_samples = _label_frames(st, np.asarray(points.frame), np.asarray(points.xyz))
     # Output.
     res_in = tracks.residuals
     res = np.full((n_f, m), np.nan)
@@ -878,6 +819,7 @@ def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton
             res[fr, a] = res_in[fr, col]
         conf_num[a] += conf * fr.size
         conf_den[a] += fr.size
+    labelled = np.isfinite(st.lp).all(axis=-1)
     total = int(st.vis.sum())
     info = {
         "confidence": {markerset.names[a]: (float(conf_num[a] / conf_den[a]) if conf_den[a] else 0.0)
@@ -885,12 +827,10 @@ def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton
         "trajectories": int(n_t),
         "used": len(used),
         "unlabelled": int(n_t - len(used)),
-        "unlabelled_samples": int(total - n_tracked),
+        "unlabelled_samples": int(total - labelled.sum()),
         "swaps_repaired": int(counts["swaps_repaired"]),
         "seed_frame": int(seed_frame),
-        "frames_searched": frames_searched,
-        "frame_labelled_samples": frame_samples,
-        "labelled_fraction": float(n_tracked / total) if total else 0.0,
+        "labelled_fraction": float(labelled.sum() / total) if total else 0.0,
     }
     out = Markers(markerset.names, st.lp, tracks.rate, frames=tracks.frames, times=tracks.times,
                   residuals=res)

@@ -216,48 +216,6 @@ def marker_positions(skeleton: Skeleton, marker_joints, marker_offsets, rotation
 # ------------------------------------------------------------------------------------------- the kernel
 
 
-def _marker_groups(model: IKModel) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Markers grouped by chains of the skeleton: from each joint carrying markers with no such joint
-    below it, up through the ancestors that have only that one marker-carrying branch; the rest (branch
-    points) alone. Each group: (marker indices, the parameters that move any of them)."""
-    sk = model.skeleton
-    par = sk.parents
-    mj = model.marker_joints
-    carries = np.zeros(sk.n_joints, bool)
-    carries[mj] = True
-    anc = _ancestors(par)
-    below = anc.T  # below[j, i]: i is j or under j
-    branch_of = np.zeros(sk.n_joints, np.int64)  # number of children with markers in their subtree
-    has = (below & carries[None, :]).any(axis=1)
-    for j in range(sk.n_joints):
-        if par[j] >= 0 and has[j]:
-            branch_of[par[j]] += 1
-    assigned = np.full(sk.n_joints, -1)
-    chains = []
-    for j in range(sk.n_joints):
-        if carries[j] and not (below[j] & carries & (np.arange(sk.n_joints) != j)).any():
-            chain = [j]
-            a = par[j]
-            while a >= 0 and branch_of[a] == 1 and assigned[a] < 0:
-                if carries[a]:
-                    chain.append(a)
-                a = par[a]
-            for c in chain:
-                assigned[c] = len(chains)
-            chains.append(chain)
-    for j in range(sk.n_joints):
-        if carries[j] and assigned[j] < 0:
-            assigned[j] = len(chains)
-            chains.append([j])
-    out = []
-    for chain in chains:
-        markers = np.flatnonzero(np.isin(mj, chain))
-        dofs = np.flatnonzero(model.subtree[markers].any(axis=0))
-        out.append((markers, dofs))
-    return out
-
-
-
 def _kernel(model: IKModel, opts: IKOptions, use_smooth: bool):
     """The per-chunk solver: f(q (B,J,4), t (B,P,3), obs (B,M,3), w (B,M), qref, tref, n_iter, lam)."""
     jax = _build(model, opts, use_smooth)
@@ -317,8 +275,9 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     joint_free = (slot_kind != KIND_NONE).any(axis=1)
     # Translation parameters: index into the flattened (P*3,) positions.
     trans = np.flatnonzero(kind == KIND_TRANS)
-    trans_slot = jnp.asarray(model.dof_slot[trans])
-    trans_dof = jnp.asarray(trans)
+    pos_dof = np.full(P * 3, D, np.int64)  # the parameter moving each position channel (D: none)
+    pos_dof[model.dof_slot[trans]] = trans
+    pos_dof = jnp.asarray(pos_dof)
 
     prior_w = np.where((sk.parents >= 0) & joint_free, float(opts.rest_prior), 0.0)
     prior_w = jnp.asarray(prior_w)[:, None]
@@ -341,65 +300,58 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     else:
         use_limits = False
     lim_w = float(opts.limit_weight)
-    # H's per-joint 3x3 blocks scattered into (D, D): static index lists.
-    pi, pj, ps, pt = [], [], [], []
-    for j in range(J):
-        for s in range(3):
-            for t in range(3):
-                if slot_dof[j, s] < D and slot_dof[j, t] < D:
-                    pi.append(slot_dof[j, s])
-                    pj.append(slot_dof[j, t])
-                    ps.append(j * 9 + s * 3 + t)
-    pi, pj, ps = jnp.asarray(np.array(pi, np.int64)), jnp.asarray(np.array(pj, np.int64)), \
-        jnp.asarray(np.array(ps, np.int64))
-    del pt
-    gsel = np.flatnonzero(slot_dof.reshape(-1) < D)
-    gdof = jnp.asarray(slot_dof.reshape(-1)[gsel])
-    gsel = jnp.asarray(gsel)
+    # Every static placement below is a gather or a mask, never a scatter (`.at[].add` under `vmap` is
+    # a batched scatter, which XLA on CPU runs element by element: it was most of the iteration's time).
+    dj_np = model.dof_joint
+    rot_np = kind != KIND_TRANS
+    anc = _ancestors(sk.parents)  # anc[i, j]: j is i or an ancestor of i
+    same = dj_np[:, None] == dj_np[None, :]
+    # upper[d, e]: d's joint is a strict ancestor of e's (then e's joint's subtree is the pair's markers).
+    upper = anc[dj_np[None, :], dj_np[:, None]] & ~same
+    m_upper = jnp.asarray(upper, dtype=jnp.float64)
+    m_same = jnp.asarray(same, dtype=jnp.float64)
+    rot_f = jnp.asarray(rot_np, dtype=jnp.float64)[:, None]
+    # Markers on each joint's subtree, as a (J, M) matrix: subtree sums of per-marker moments.
+    sub_jm = jnp.asarray(anc[model.marker_joints].T, dtype=jnp.float64)
+    # Priors: each joint's 3x3 block of its slots, gathered into (D, D) (index 9J: a zero).
+    blk = np.full((D, D), 9 * J, np.int64)
+    both = same & rot_np[:, None] & rot_np[None, :]
+    blk[both] = (dj_np[:, None] * 9 + model.dof_slot[:, None] * 3 + model.dof_slot[None, :])[both]
+    blk = jnp.asarray(blk)
+    gvec = jnp.asarray(np.where(rot_np, dj_np * 3 + model.dof_slot, 3 * J))
+    is_trans = jnp.asarray(~rot_np, dtype=jnp.float64)
+    trans_all = jnp.asarray(np.where(~rot_np, model.dof_slot, 0))
     eye = jnp.eye(D)
 
-    # The Jacobian is block sparse: a marker moves only with its ancestors' parameters. Markers are
-    # grouped by chains of the tree (a limb, the head, ...), each group with the parameters of its
-    # deepest joint's ancestors, so J^T W J is a sum of small dense products (about a quarter of the
-    # flops of the full (3M, D) product on a human skeleton), scattered into H.
-    groups = _marker_groups(model)
-    g_rows = max(len(m) for m, _ in groups) if groups else 0
-    g_cols = max(len(c) for _, c in groups) if groups else 0
-    G = len(groups)
-    grp_m = np.full((G, g_rows), model.n_markers, np.int64)  # n_markers: a dummy marker, weight 0
-    grp_d = np.full((G, g_cols), D, np.int64)  # D: a dummy parameter (zero column)
-    for gi, (ms_, ds_) in enumerate(groups):
-        grp_m[gi, :len(ms_)] = ms_
-        grp_d[gi, :len(ds_)] = ds_
-    sub_ext = np.zeros((model.n_markers + 1, D + 1))
-    sub_ext[:model.n_markers, :D] = model.subtree
-    grp_mask = jnp.asarray(sub_ext[grp_m[:, :, None], grp_d[:, None, :]])  # (G, Mg, Dg)
-    grp_rot = jnp.asarray(np.concatenate([kind != KIND_TRANS, [False]])[grp_d])[:, None, :]
-    hi_idx = jnp.asarray(np.broadcast_to(grp_d[:, :, None], (G, g_cols, g_cols)).reshape(-1))
-    hj_idx = jnp.asarray(np.broadcast_to(grp_d[:, None, :], (G, g_cols, g_cols)).reshape(-1))
-    grp_m_j, grp_d_j = jnp.asarray(grp_m), jnp.asarray(grp_d)
-
     def dense_normal_equations(x, r, wi, wp, a):
-        """J^T W J and J^T W r, group by group: axis x lever for rotations, the axis for translations."""
-        pivot = jnp.concatenate([wp[dof_joint], jnp.zeros((1, 3))])[grp_d_j]  # (G, Dg, 3)
-        ag = jnp.concatenate([a, jnp.zeros((1, 3))])[grp_d_j]
-        xg = jnp.concatenate([x, jnp.zeros((1, 3))])[grp_m_j]  # (G, Mg, 3)
-        rg = jnp.concatenate([r, jnp.zeros((1, 3))])[grp_m_j]
-        wg = jnp.concatenate([wi, jnp.zeros(1)])[grp_m_j]
-        lx = xg[:, :, None, 0] - pivot[:, None, :, 0]
-        ly = xg[:, :, None, 1] - pivot[:, None, :, 1]
-        lz = xg[:, :, None, 2] - pivot[:, None, :, 2]
-        ax, ay, az = ag[:, None, :, 0], ag[:, None, :, 1], ag[:, None, :, 2]
-        jx = jnp.where(grp_rot, ay * lz - az * ly, ax)
-        jy = jnp.where(grp_rot, az * lx - ax * lz, ay)
-        jz = jnp.where(grp_rot, ax * ly - ay * lx, az)
-        jm = jnp.stack([jx, jy, jz], axis=2) * grp_mask[:, :, None, :]  # (G, Mg, 3, Dg)
-        jm = jm.reshape(G, -1, g_cols)
-        jw = jm * jnp.repeat(wg, 3, axis=1)[:, :, None]
-        hg = jnp.einsum("gkd,gke->gde", jw, jm)
-        gg = jnp.einsum("gkd,gk->gd", jw, rg.reshape(G, -1))
-        h = jnp.zeros((D + 1, D + 1)).at[hi_idx, hj_idx].add(hg.reshape(-1))[:D, :D]
-        g = jnp.zeros(D + 1).at[grp_d_j.reshape(-1)].add(gg.reshape(-1))[:D]
+        """J^T W J and J^T W r in closed form from subtree moments of the markers (no Jacobian matrix).
+
+        A marker x moves with a rotation parameter (axis a, pivot p) by ``a x x + v`` (v = -a x p), with a
+        translation by ``v = a``. Summed over the markers below both parameters (those below the deeper
+        joint of the two: its subtree's weight M0, first moment M1 = sum w x, second M2 = sum w x x^T):
+        H_de = rot_d a_d . [rot_e (tr(M2) a_e - M2 a_e) + M1 x v_e] + v_d . [rot_e (a_e x M1) + M0 v_e],
+        a (D, 6) @ (6, D) product; g_d = rot_d a_d . sum w x x r + v_d . sum w r. Coordinates relative
+        to the markers' weighted centroid (no cancellation with a take far from the origin)."""
+        c = jnp.sum(wi[:, None] * x, axis=0) / jnp.maximum(jnp.sum(wi), 1e-12)
+        xc = x - c
+        wx = wi[:, None] * xc
+        per_marker = jnp.concatenate([wi[:, None], wx, (wx[:, :, None] * xc[:, None, :]).reshape(-1, 9),
+                                      jnp.cross(wx, r), wi[:, None] * r], axis=1)  # (M, 19)
+        mom = sub_jm @ per_marker  # (J, 19)
+        k = mom[dof_joint]  # (D, 19): the subtree of each parameter's joint
+        m0, m1, m2 = k[:, 0:1], k[:, 1:4], k[:, 4:13].reshape(-1, 3, 3)
+        xr, rr = k[:, 13:16], k[:, 16:19]
+        pc = wp[dof_joint] - c
+        v = jnp.where(rot_f > 0, -jnp.cross(a, pc), a)
+        tr = m2[:, 0, 0] + m2[:, 1, 1] + m2[:, 2, 2]
+        n = jnp.einsum("dij,dj->di", m2, a)
+        r1 = rot_f * (tr[:, None] * a - n) + jnp.cross(m1, v)
+        r2 = rot_f * jnp.cross(a, m1) + m0 * v
+        left = jnp.concatenate([rot_f * a, v], axis=1)
+        p = left @ jnp.concatenate([r1, r2], axis=1).T
+        pu = p * m_upper
+        h = pu + pu.T + p * m_same
+        g = jnp.sum(rot_f * a * xr + v * rr, axis=1)
         return h, g
 
     def fk(q, t, geom):
@@ -412,7 +364,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     def update(q, t, wq, delta):
         """New local rotations (J,4) and positions (P,3) after the step ``delta`` (D,)."""
         d3 = jnp.concatenate([delta, jnp.zeros(1)])[jnp.asarray(slot_dof)]  # (J, 3)
-        dt = jnp.zeros(P * 3).at[trans_slot].add(delta[trans_dof]).reshape(P, 3)
+        dt = jnp.concatenate([delta, jnp.zeros(1)])[pos_dof].reshape(P, 3)
         return _apply_slots(q, wq, d3), t + dt
 
     def _apply_slots(q, wq, d3):
@@ -465,7 +417,13 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
                 q0 = quat_from_rotvec(raw[:, :1] * lim_e[:, 0])
                 q01 = quat_mul(q0, quat_from_rotvec(raw[:, 1:2] * lim_e[:, 1]))
                 E = jnp.stack([lim_e[:, 0], quat_apply(q0, lim_e[:, 1]), quat_apply(q01, lim_e[:, 2])], -1)
-                da = jnp.linalg.solve(E, jnp.swapaxes(left, 1, 2))  # (J, 3 angles, 3 slots)
+                # E^-1 by the adjugate (rows: cross products of E's columns over the determinant): a
+                # batched jnp.linalg.solve of 3x3 systems is a LAPACK call per matrix on CPU.
+                e0, e1, e2 = E[..., 0], E[..., 1], E[..., 2]
+                adj = jnp.stack([jnp.cross(e1, e2), jnp.cross(e2, e0), jnp.cross(e0, e1)], axis=1)
+                det = jnp.sum(e0 * adj[:, 0], axis=-1)[:, None, None]
+                det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
+                da = jnp.einsum("jab,jsb->jas", adj, left) / det  # (J, 3 angles, 3 slots)
                 active = ((ang > hi_j) | (ang < lo_j))[:, :, None]
                 jacs.append(jnp.where(active, lim_w * signs[:, :, None] * da, 0.0))
         v = jnp.concatenate(vals, axis=-1)
@@ -492,7 +450,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         else:
             data = jnp.sum(w * 0.5 * s2)
             wi = w
-        pv = prior_values(q, wq, jnp.zeros((J, 3)), qref, geom[2][0])
+        pv = prior_terms(q, qref, geom[2][0])[0]
         cost = data + 0.5 * jnp.sum(pv * pv)
         if use_smooth:
             dt = (t - tref) * geom[2][1]
@@ -514,12 +472,12 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         _, jp = prior_terms(q, qref, geom[2][0], slot_left_axes(q, wq))  # (J, K, 3)
         hb = jnp.einsum("jks,jkt->jst", jp, jp).reshape(-1)
         gb = jnp.einsum("jks,jk->js", jp, pv).reshape(-1)
-        h = h.at[pi, pj].add(hb[ps])
-        g = g.at[gdof].add(gb[gsel])
+        h = h + jnp.concatenate([hb, jnp.zeros(1)])[blk]
+        g = g + jnp.concatenate([gb, jnp.zeros(1)])[gvec]
         if use_smooth:
             sw2 = geom[2][1] ** 2
-            h = h.at[trans_dof, trans_dof].add(sw2)
-            g = g.at[trans_dof].add(sw2 * (t - tref).reshape(-1)[trans_slot])
+            h = h + jnp.diag(sw2 * is_trans)
+            g = g + sw2 * is_trans * (t - tref).reshape(-1)[trans_all] if P else g
         return h, g
 
     def normal_equations(q, t, obs, w, qref, tref, geom):
@@ -671,10 +629,15 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
         fn, secs = compiled_solver(model, opts, True, size)
         compile_s += secs
         t0 = time.perf_counter()
+        # Every chunk is dispatched before any result is read: XLA's CPU client runs them asynchronously,
+        # so two chunks run at once on two cores (reading each result at once serialised them).
+        pending = []
         for start in range(0, todo.size, size):
             idx = todo[start:start + size]
             pad = np.concatenate([idx, np.full(size - idx.size, idx[-1])])
-            out = fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter), lam[pad], geom)
+            pending.append((idx, fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter),
+                                    lam[pad], geom)))
+        for idx, out in pending:
             qo, to, lo, co, do, io = (np.asarray(a) for a in out)
             n = idx.size
             q[idx], t[idx], lam[idx], cost[idx] = qo[:n], to[:n], lo[:n], co[:n]

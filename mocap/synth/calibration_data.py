@@ -27,7 +27,8 @@ from mocap.io.atomic import write_bytes_atomic
 from mocap.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
 from mocap.synth.board_render import project_world, render_board_view, visible_corners
 
-__all__ = ["board_wave_poses", "floor_pose", "render_calibration_images", "encode_png", "wand_wave",
+__all__ = ["board_wave_poses", "board_close_poses", "calibration_board_poses", "wand_volume", "floor_pose",
+           "render_calibration_images", "encode_png", "wand_wave",
            "wand_detections", "WandDetections", "format_wand_csv", "write_wand_csv", "read_wand_csv",
            "DEFAULT_WAND_SPACING", "PNG_PARAMS"]
 
@@ -96,6 +97,87 @@ def board_wave_poses(volume_min, volume_max, n_poses: int = 60, max_tilt_deg: fl
     mid = np.zeros(3) if spec is None else np.array([spec.size[0] / 2, spec.size[1] / 2, 0.0])
     tvec = centre - R @ mid
     return [(rv, tv) for rv, tv in zip(quat_to_rotvec(quat_from_matrix(R)), tvec, strict=True)]
+
+
+def board_close_poses(spec: BoardSpec, rig: CameraRig, cam: int, n_poses: int, seed: int = 0, *,
+                      cover=(0.5, 0.8), tilt_deg=(20.0, 50.0), max_roll_deg: float = 15.0,
+                      min_visible: float = 0.75):
+    """``n_poses`` (rvec, tvec) board -> world poses of the board held close to camera ``cam``, as an
+    operator waves it in front of each camera: its sheet covers ``cover`` (a uniform range) of the image
+    width, its centre aimed over the set at the cells of a jittered grid across the image (the cells
+    visited in a shuffled order), so its corners reach the image edges and corners; tilted by
+    ``tilt_deg`` (uniform) about an in-plane axis whose direction turns over the set (so about both board
+    axes, either sign) and rolled by up to ``max_roll_deg``; printed face toward the camera, row 0 up. A pose
+    is moved back along its ray until at least ``min_visible`` of the inner corners are visible
+    (`visible_corners`). Deterministic in (seed, cam)."""
+    n = int(n_poses)
+    if n < 1:
+        return []
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(cam), 0xB0A4D]))
+    w, h = (float(v) for v in rig.sizes[cam])
+    K, dist = rig.K[cam], rig.dist[cam]
+    sheet_w, sheet_h = (float(v) for v in spec.size)
+    b = rng.uniform(*cover, n)  # fraction of the width the sheet covers
+    # aim points: a grid of cells across the image, as square as the count allows, visited shuffled
+    gx = max(1, int(round(np.sqrt(n * w / h))))
+    gy = max(1, int(np.ceil(n / gx)))
+    cells = rng.permutation(gx * gy)[:n]
+    fx_, fy_ = (cells % gx + rng.uniform(0.2, 0.8, n)) / gx, (cells // gx + rng.uniform(0.2, 0.8, n)) / gy
+    half_w = 0.5 * b * w
+    half_h = 0.5 * b * w * sheet_h / sheet_w
+    u = half_w + fx_ * np.maximum(w - 2 * half_w, 0.0)  # the sheet's centre: its edge reaches the image's
+    v = half_h + fy_ * np.maximum(h - 2 * half_h, 0.0)
+    ray = cv2.undistortPoints(np.column_stack([u, v]).reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+    ray = np.column_stack([ray, np.ones(n)])
+    depth = K[0, 0] * sheet_w / (b * w)  # along the optical axis: the frontal sheet's width is b * w
+    # orientation in the camera frame: frontal (board x = image x, y = image y, z = view), then tilted
+    phi = rng.uniform(0, 2 * np.pi) + 2 * np.pi * np.arange(n) / n * 1.618 + rng.uniform(-0.3, 0.3, n)
+    ang = np.radians(rng.uniform(*tilt_deg, n))
+    tilt = np.column_stack([np.cos(phi), np.sin(phi), np.zeros(n)]) * ang[:, None]
+    roll = np.radians(max_roll_deg) * rng.uniform(-1, 1, n)
+    # frontal to the line of sight (board z along the ray, x as near image x as it can be), so the tilt is
+    # the angle between the sight line and the board normal (views beyond ~60 degrees detect poorly)
+    z_c = ray / np.linalg.norm(ray, axis=1, keepdims=True)
+    x_c = np.array([1.0, 0.0, 0.0]) - z_c[:, :1] * z_c
+    x_c /= np.linalg.norm(x_c, axis=1, keepdims=True)
+    frontal = np.stack([x_c, np.cross(z_c, x_c), z_c], axis=2)  # columns: board axes in the camera frame
+    tilt = np.einsum("nij,nj->ni", frontal, tilt)  # the in-plane tilt axis, in the camera frame
+    R_bc = _rotvec_to_matrix(tilt) @ frontal @ _rotvec_to_matrix(np.outer(roll, [0.0, 0.0, 1.0]))
+    R_cw = _rotvec_to_matrix(rig.rvec[cam][None])[0]  # world -> camera
+    R_bw = np.einsum("ji,njk->nik", R_cw, R_bc)
+    mid = np.array([sheet_w / 2, sheet_h / 2, 0.0])
+    scale = np.ones(n)
+    for _ in range(12):  # back off along the ray until the corners are in view
+        centre_c = ray * (depth * scale)[:, None]
+        t_bc = centre_c - R_bc @ mid
+        t_bw = (t_bc - rig.tvec[cam]) @ R_cw  # R_cw^T (t_bc - t_cw)
+        poses = [(quat_to_rotvec(quat_from_matrix(R)), t) for R, t in zip(R_bw, t_bw, strict=True)]
+        vis = np.array([visible_corners(spec, rig, cam, p)[1].mean() for p in poses])
+        bad = vis < min_visible
+        if not bad.any():
+            break
+        scale[bad] *= 1.1
+    return poses
+
+
+def calibration_board_poses(volume_min, volume_max, rig: CameraRig, spec: BoardSpec, n_poses: int = 120,
+                            seed: int = 0, *, wave_fraction: float = 0.2, max_tilt_deg: float = 60.0):
+    """The board poses of a calibration capture: ``n_poses`` in all, the first ``n_wave = max(1,
+    round(wave_fraction * n_poses))`` waved through the volume (`board_wave_poses`: views shared by
+    several cameras), then the rest held close to each camera in turn (`board_close_poses`: camera k gets
+    ``(n_poses - n_wave) // C`` views, the first ``(n_poses - n_wave) % C`` cameras one more), cameras in
+    order. Returns (poses, camera) with camera -1 for the wave poses."""
+    n = int(n_poses)
+    C = rig.n_cameras
+    n_wave = min(n, max(1, int(round(wave_fraction * n))))
+    poses = board_wave_poses(volume_min, volume_max, n_wave, max_tilt_deg, seed=seed, spec=spec)
+    owner = [-1] * n_wave
+    rest = n - n_wave
+    for c in range(C):
+        k = rest // C + (1 if c < rest % C else 0)
+        poses += board_close_poses(spec, rig, c, k, seed=seed)
+        owner += [c] * k
+    return poses, owner
 
 
 def floor_pose(spec: BoardSpec):
@@ -183,6 +265,24 @@ def wand_wave(volume_min, volume_max, duration_s: float = 20.0, fps: float = 120
     d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
     offs = s - (s[0] + s[-1]) / 2
     return mid[:, None, :] + offs[None, :, None] * d[:, None, :]
+
+
+def wand_volume(rig: CameraRig, volume_min, volume_max, *, reach: float = 0.8, top: float = 2.4):
+    """(lo, hi) the box a wand wave sweeps (metres, world): an operator waves the wand through the whole
+    space the cameras look into, not only the capture volume, so every camera sees it across its image.
+    Horizontally the box is centred on the volume and grows to ``reach`` of the nearest camera's
+    horizontal distance over sqrt(2) (its corners stay that fraction of the way to the nearest camera);
+    vertically from the volume's floor to ``top`` metres above it (a wand held up), and never smaller
+    than the volume."""
+    lo, hi = _volume(volume_min, volume_max)
+    centre = (lo + hi) / 2
+    R = _rotvec_to_matrix(np.asarray(rig.rvec, np.float64))
+    cam = -np.einsum("nji,nj->ni", R, np.asarray(rig.tvec, np.float64))  # camera centres: -R^T t
+    d = float(np.min(np.linalg.norm(cam[:, :2] - centre[:2], axis=1)))
+    half = np.maximum((hi - lo)[:2] / 2, reach * d / np.sqrt(2))
+    wlo = np.array([centre[0] - half[0], centre[1] - half[1], lo[2]])
+    whi = np.array([centre[0] + half[0], centre[1] + half[1], max(hi[2], lo[2] + top)])
+    return wlo, whi
 
 
 @dataclass(frozen=True, eq=False)

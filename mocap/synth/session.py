@@ -49,7 +49,7 @@ class SynthOptions:
     images: bool = False
     image_frames: int = 24
     board: str = DEFAULT_BOARD
-    calib_poses: int = 60
+    calib_poses: int = 60  # board poses: a fifth waved through the volume, the rest close to each camera
     wand_duration: float = 20.0
     calibration: bool = True  # False: no board images, floor or wand (a capture-only session)
     seed: int = 0
@@ -297,17 +297,18 @@ def _calibration_data(root, opt, board, rig, vmin, vmax, fps, timings, progress)
     """Board images waved through the volume, the floor board and the wand wave."""
     from mocap.synth.calibration_data import (
         DEFAULT_WAND_SPACING,
-        board_wave_poses,
+        calibration_board_poses,
         floor_pose,
         render_calibration_images,
         wand_detections,
+        wand_volume,
         wand_wave,
         write_wand_csv,
     )
 
     t = time.perf_counter()
-    poses = board_wave_poses(vmin, vmax, n_poses=opt.calib_poses, max_tilt_deg=60.0, seed=opt.seed,
-                             spec=board)
+    poses, _ = calibration_board_poses(vmin, vmax, rig, board, n_poses=opt.calib_poses, seed=opt.seed,
+                                       max_tilt_deg=60.0)
     images = render_calibration_images(board, rig, poses, root / "calibration" / "images", seed=opt.seed,
                                        progress=lambda done, total: progress("board images", done, total))
     floor = render_calibration_images(board, rig, [floor_pose(board)], root / "calibration" / "floor",
@@ -316,7 +317,8 @@ def _calibration_data(root, opt, board, rig, vmin, vmax, fps, timings, progress)
 
     t = time.perf_counter()
     progress("wand", 0, 1)
-    wand_world = wand_wave(vmin, vmax, duration_s=opt.wand_duration, fps=fps,
+    wlo, whi = wand_volume(rig, vmin, vmax)
+    wand_world = wand_wave(wlo, whi, duration_s=opt.wand_duration, fps=fps,
                            spacing=DEFAULT_WAND_SPACING, seed=opt.seed)
     wand = wand_detections(rig, wand_world, noise_px=opt.noise_px, seed=opt.seed)
     write_wand_csv(root / "calibration" / "wand.csv", wand, rig.names)
