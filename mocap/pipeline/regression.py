@@ -37,6 +37,9 @@ class Case:
     resolution: tuple[int, int] = (2048, 1088)
     calibration: bool = False  # True: calibrate from rendered board images and a wand; else the truth
     seed: int = 0
+    # (start, stop) seconds of the preset at its default length (its natural pace), instead of the whole
+    # preset squeezed into `duration`: `rom` runs its exercise sequence in whatever duration it is given
+    window: tuple[float, float] | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -44,8 +47,11 @@ class Case:
 CASES = {
     "walk": Case("walk", "walk", 1.0, tuple(_RECON + _LABELS + _SOLVE)),
     "jumping-jacks": Case("jumping-jacks", "jumping-jacks", 1.0, tuple(_RECON + _LABELS + _SOLVE), seed=1),
-    # range of motion: no labelling bar in the issue; extreme poses, so a looser one
-    "rom": Case("rom", "rom", 1.0, tuple(_RECON + [("label_accuracy", "min", 0.99)] + _SOLVE), seed=2),
+    # range of motion: no labelling bar in the issue; extreme poses, so a looser one. 3 s of the 40 s
+    # routine at its own pace (the shoulders through their range, arms overhead and behind): the whole
+    # routine squeezed into 1 s would move markers at 130 m/s, which no capture tracks.
+    "rom": Case("rom", "rom", 3.0, tuple(_RECON + [("label_accuracy", "min", 0.99)] + _SOLVE), seed=2,
+                window=(10.0, 13.0)),
 }
 SLOW_CASES = {
     "walk-full": Case("walk-full", "walk", 10.0, tuple(_CALIB + _RECON + _LABELS + _SOLVE), calibration=True),
@@ -79,7 +85,11 @@ def run_case(case: Case, folder: Path, *, progress=None) -> dict:
     folder = Path(folder)
     t0 = time.perf_counter()
     if not (folder / "session.toml").is_file():
-        opt = SynthOptions(motion=case.motion, duration=case.duration, cameras=case.cameras,
+        motion, markerset, duration = case.motion, None, case.duration
+        if case.window is not None:
+            motion, markerset = _window_motion(case, folder.with_name(folder.name + ".motion.bvh"))
+            duration = None
+        opt = SynthOptions(motion=motion, markerset=markerset, duration=duration, cameras=case.cameras,
                            resolution=case.resolution, calibration=case.calibration, seed=case.seed,
                            **case.extra)
         if case.calibration:  # board images: rendered in a fresh process (see demo._in_fresh_process)
@@ -104,6 +114,23 @@ def run_case(case: Case, folder: Path, *, progress=None) -> dict:
     return {"summary": ev["summary"], "evaluation": ev, "run": run,
             "failures": failures(ev["summary"], case.thresholds),
             "seconds": {"synth": t1 - t0, "run": t2 - t1, "eval": t3 - t2}}
+
+
+def _window_motion(case: Case, path: Path) -> tuple[str, str]:
+    """Write ``case.window`` of its preset (at the preset's default length) as a BVH: (its path, the
+    built-in marker set's path), for ``mocap synth --motion FILE --markerset M``."""
+    from mocap.io.bvh import write_bvh
+    from mocap.synth.motions import make_motion
+    from mocap.synth.subject import DATA_DIR
+
+    full = make_motion(case.motion)
+    a, b = (int(round(t * full.fps)) for t in case.window)
+    if not 0 <= a < b < full.n_frames:
+        raise ValueError(f"case {case.name}: window {case.window} s outside the preset's "
+                         f"{(full.n_frames - 1) / full.fps:g} s")
+    cut = full.replace(rotations=full.rotations[a:b + 1], positions=full.positions[a:b + 1])
+    write_bvh(cut, path, precision=9)
+    return str(path), str(DATA_DIR / "markerset.toml")
 
 
 _ENTRY = {"calibrate": ("mocap.calibrate", "calibrate_session"),

@@ -26,7 +26,9 @@ not converged, so a take costs what its typical frame needs, not what its slowes
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
@@ -82,6 +84,7 @@ class IKOptions:
     chunk: frames per compiled batch; small_chunk the batch of the frames that need more iterations.
     Small batches are the fastest on CPU (the working set stays in cache: 32 frames ran 3.5x faster
     than 512 on the 2-core machine), and with both 32 a take compiles one shape only.
+    threads: worker threads running chunks at once (0: one per CPU core, at most 8).
     """
 
     robust_scale: float = 0.03
@@ -96,6 +99,7 @@ class IKOptions:
     x_tol: float = 1e-8
     chunk: int = 32
     small_chunk: int = 32
+    threads: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -561,7 +565,7 @@ def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: in
     hit = _compiled.cache_info().hits
     # Only the kernel's settings key the compiled function (not the iteration counts or chunk sizes).
     kernel_opts = replace(opts, first_iterations=0, more_iterations=0, max_iterations=0, chunk=0,
-                          small_chunk=0, smooth_weight=0.0, smooth_translation_weight=0.0)
+                          small_chunk=0, threads=0, smooth_weight=0.0, smooth_translation_weight=0.0)
     fn, secs = _compiled(model.key, _Ref(model), kernel_opts, use_smooth, batch)
     return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
 
@@ -617,6 +621,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     compile_s = 0.0
     solve_s = 0.0
     calls = 0
+    threads = opts.threads or min(os.cpu_count() or 1, 8)
     if F == 0 or model.n_dofs == 0:
         return IKResult(q, t, iters, np.ones(F, bool), np.zeros(F), 0.0, 0.0, 0)
     big = min(bucket(F, min(opts.small_chunk, opts.chunk)), opts.chunk)
@@ -629,21 +634,27 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
         fn, secs = compiled_solver(model, opts, True, size)
         compile_s += secs
         t0 = time.perf_counter()
-        # Every chunk is dispatched before any result is read: XLA's CPU client runs them asynchronously,
-        # so two chunks run at once on two cores (reading each result at once serialised them).
-        pending = []
-        for start in range(0, todo.size, size):
+        # Chunks are independent: two worker threads run them (XLA releases the GIL while it computes),
+        # so both cores work; each chunk's results are written back to its own frames.
+        starts = list(range(0, todo.size, size))
+
+        def run_chunk(start, size=size, fn=fn, n_iter=n_iter):
             idx = todo[start:start + size]
             pad = np.concatenate([idx, np.full(size - idx.size, idx[-1])])
-            pending.append((idx, fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter),
-                                    lam[pad], geom)))
-        for idx, out in pending:
+            out = fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter), lam[pad], geom)
             qo, to, lo, co, do, io = (np.asarray(a) for a in out)
             n = idx.size
             q[idx], t[idx], lam[idx], cost[idx] = qo[:n], to[:n], lo[:n], co[:n]
             done[idx] = do[:n]
             iters[idx] += io[:n]
-            calls += 1
+
+        if threads > 1 and len(starts) > 1:
+            with ThreadPoolExecutor(min(threads, len(starts))) as ex:
+                list(ex.map(run_chunk, starts))
+        else:
+            for start in starts:
+                run_chunk(start)
+        calls += len(starts)
         solve_s += time.perf_counter() - t0
         used += n_iter
         todo = np.flatnonzero(~done)

@@ -160,7 +160,7 @@ def board_close_poses(spec: BoardSpec, rig: CameraRig, cam: int, n_poses: int, s
     return poses
 
 
-def calibration_board_poses(volume_min, volume_max, rig: CameraRig, spec: BoardSpec, n_poses: int = 120,
+def calibration_board_poses(volume_min, volume_max, rig: CameraRig, spec: BoardSpec, n_poses: int = 60,
                             seed: int = 0, *, wave_fraction: float = 0.2, max_tilt_deg: float = 60.0):
     """The board poses of a calibration capture: ``n_poses`` in all, the first ``n_wave = max(1,
     round(wave_fraction * n_poses))`` waved through the volume (`board_wave_poses`: views shared by

@@ -2,7 +2,7 @@
 
     SESSION/
       session.toml                 # fps, units, up, board spec, wand spacing, what is where
-      calibration/images/CAM/*.png # board waved through the volume, one folder per camera
+      calibration/images/CAM/*.png # the board waved through the volume and close to each camera
       calibration/floor/CAM/*.png  # the board lying on the floor (its origin corner is the world origin)
       calibration/wand.csv         # 2D wand detections: frame,camera,x,y[,marker]
       capture/detections.csv       # 2D marker centroids: frame,camera,x,y[,label]
@@ -294,7 +294,8 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
             "ir_images": ir_written, "seconds": timings}
 
 def _calibration_data(root, opt, board, rig, vmin, vmax, fps, timings, progress):
-    """Board images waved through the volume, the floor board and the wand wave."""
+    """Board images (waved through the volume, then close to each camera), the floor board and the wand
+    wave through the space the cameras look into."""
     from mocap.synth.calibration_data import (
         DEFAULT_WAND_SPACING,
         calibration_board_poses,
