@@ -38,6 +38,10 @@ def register(sub) -> None:
     p.add_argument("--max-rigid-gap", type=int, help="longest gap filled from the marker's segment, frames")
     p.add_argument("--min-cameras", type=int, help="cameras an unlabelled point needs (default 3)")
     p.add_argument("--no-fill", action="store_true", help="do not fill gaps")
+    p.add_argument("--max-frames", type=int, help="refuse detections spanning more frames than this (last "
+                   "frame index + 1), checked before anything is allocated (default 10,000,000)")
+    p.add_argument("--max-detections", type=int, help="refuse a frame with more detections than this, all "
+                   "cameras together (default 10,000)")
     p.add_argument("--units", choices=("mm", "cm", "m"), default="mm", help="units of the marker file "
                    "(default mm)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
@@ -60,13 +64,18 @@ def _options(args, base=None):
         changes["min_cameras"] = args.min_cameras
     if args.no_fill:
         changes["fill_gaps"] = False
+    if args.max_frames is not None:
+        changes["max_frames"] = args.max_frames
+    if args.max_detections is not None:
+        changes["max_detections_per_frame"] = args.max_detections
     opt = dataclasses.replace(opt, **changes)
     try:
         opt.validate()
     except UsageError as e:
         raise UsageError(f"reconstruct: {e}".replace("max_spline_gap", "--max-spline-gap")
-                         .replace("max_rigid_gap", "--max-rigid-gap").replace("min_cameras",
-                                                                             "--min-cameras")) from None
+                         .replace("max_rigid_gap", "--max-rigid-gap").replace("min_cameras", "--min-cameras")
+                         .replace("max_frames", "--max-frames")
+                         .replace("max_detections_per_frame", "--max-detections")) from None
     return opt
 
 
@@ -80,7 +89,13 @@ def _check_output(path: Path, force: bool) -> Path:
 
 def run_reconstruct(args) -> int:
     from mocap.io.calibration_toml import read_calibration
-    from mocap.reconstruct.pipeline import check_rate, reconstruct, reconstruct_session, session_inputs
+    from mocap.reconstruct.pipeline import (
+        check_rate,
+        check_size,
+        reconstruct,
+        reconstruct_session,
+        session_inputs,
+    )
     from mocap.reconstruct.report import format_report
 
     session = args.input is not None and Path(args.input).is_dir()
@@ -122,12 +137,15 @@ def run_reconstruct(args) -> int:
         if args.images:
             from mocap.reconstruct.blobs import read_image_frames
 
+            det_path = args.images
             det = read_image_frames(args.images, rig.names, threshold=args.threshold)
         else:
             from mocap.io.detections import read_detections
 
             det_path = ins["detections"] if ins else args.input
             det = read_detections(det_path, camera_names=rig.names)
+        options = _options(args)
+        check_size(det, options, det_path)  # before the marker set and skeleton are read
         markerset = skeleton = None
         if args.markerset:
             from mocap.io.bvh import read_bvh
@@ -135,7 +153,8 @@ def run_reconstruct(args) -> int:
 
             markerset = read_markerset(args.markerset)
             skeleton = read_bvh(args.skeleton, units=args.bvh_units).skeleton
-        res = reconstruct(det, rig, rate, markerset=markerset, skeleton=skeleton, options=_options(args))
+        res = reconstruct(det, rig, rate, markerset=markerset, skeleton=skeleton, options=options,
+                          source=det_path)
 
     from mocap.io.markers_file import write_markers
 

@@ -35,7 +35,8 @@ def register(sub) -> None:
     p.add_argument("--image-frames", type=int, default=24, help="frames rendered with --images (default 24)")
     p.add_argument("--board", default=None,
                    help="calibration board spec (default charuco:7x5:0.16:0.12:DICT_4X4_50)")
-    p.add_argument("--calib-poses", type=int, default=60, help="board poses waved through the volume (60)")
+    p.add_argument("--calib-poses", type=int, default=60,
+                   help="board poses: a fifth waved through the volume, the rest close to each camera (60)")
     p.add_argument("--wand-duration", type=float, default=20.0, help="seconds of wand wave (default 20)")
     p.add_argument("--no-calibration", action="store_true",
                    help="no board images, floor board or wand wave (a capture-only session)")

@@ -34,31 +34,7 @@ MAX_SECONDS = 10.0
 
 # Bugs found by this corpus in modules owned elsewhere (see docs/reliability.md): expected failures until
 # fixed (not strict: a fix turns them into passes without breaking the run).
-KNOWN_BUGS = {
-    ("detections", "junk_nul.csv"): "mocap/io/detections.py quotes the whole header line (4000+ characters)",
-    ("calibration", "size_huge.toml"): "mocap/io/calibration_toml.py: size 10^20 overflows int64, CameraRig "
-                                       "raises a bare ValueError",
-    ("npz", "empty.npz"): "mocap/io/detections.py: np.load's EOFError on an empty .npz is not caught",
-    ("npz", "compression_unknown.npz"): "mocap/io/detections.py: zipfile's NotImplementedError (unsupported "
-                                        "compression method or zip version) is not caught",
-    ("detections", "lone_cr.csv"): "mocap/io/detections.py _diagnose: csv.reader raises _csv.Error "
-                                   "('new-line character seen in unquoted field') on a lone CR in a row",
-    ("npz", "npy_header_lies.npz"): "mocap/io/detections.py: an .npy header declaring 10^12 elements is "
-                                    "allocated (MemoryError) instead of checked against the member's size",
-    ("image", "huge_dims.png"): "mocap/reconstruct/blobs.py: cv2.imread raises cv2.error on a PNG "
-                                "declaring 10^10 pixels; only a None result is handled",
-    ("wand", "bom.csv"): "mocap/synth/calibration_data.py read_wand_csv: a UTF-8 byte order mark is refused",
-    ("wand", "bom_crlf.csv"): "read_wand_csv: a UTF-8 byte order mark is refused",
-    ("wand", "junk_nul.csv"): "read_wand_csv quotes the whole header line (4000+ characters) in its message",
-    ("wand", "x_nan.csv"): "read_wand_csv accepts NaN pixel coordinates",
-    ("wand", "x_inf.csv"): "read_wand_csv accepts infinite pixel coordinates",
-    ("wand", "frame_negative.csv"): "read_wand_csv accepts a negative frame index",
-    ("wand", "frame_overflow.csv"): "read_wand_csv: a frame beyond 64 bits raises OverflowError (only "
-                                    "ValueError is caught)",
-    ("edit_script", "bom.toml"): "mocap/edit/script.py load_script reads 'utf-8', not 'utf-8-sig': a byte "
-                                 "order mark is a TOML error",
-    ("edit_script", "bom_crlf.toml"): "mocap/edit/script.py: a byte order mark is a TOML error",
-}
+KNOWN_BUGS: dict[tuple[str, str], str] = {}
 
 
 def _ids(cases):
@@ -412,10 +388,7 @@ def _stage_commands(case, path: Path, out_dir: Path, valid: Path):
 _STAGE_CASES = [c for c in CASES if c.expect == "error" and (
     c.fmt in ("detections", "npz", "calibration", "markerset", "session", "image")
     or (c.fmt in ("bvh", "trc", "c3d") and CASES.index(c) % 4 == 0))]
-STAGE_KNOWN_BUGS = {
-    ("session", "table_value"): "mocap/reconstruct/pipeline.py session_inputs: 'capture = 3' (a value, not a "
-                                "table) raises AttributeError ('int' object has no attribute 'get')",
-}
+STAGE_KNOWN_BUGS: dict[tuple[str, str], str] = {}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, id=f"{c.fmt}/{c.name}", marks=[pytest.mark.xfail(
@@ -441,9 +414,6 @@ def test_stage_commands(case, corpus, tmp_path, capsys):
             assert _listing(path.parent) == listing, argv  # no output/ folder made in the session
 
 
-@pytest.mark.xfail(reason="mocap/reconstruct: a detections file with frame index 10^12 makes reconstruct "
-                          "allocate (10^12, M, 3) arrays (MemoryError, 43.7 TiB); a realistic lie (10^8) "
-                          "would take gigabytes. Needs a --max-frames style guard", strict=False)
 def test_reconstruct_lying_frame_index(corpus, tmp_path, capsys):
     paths, valid = corpus
     path = paths[("detections", "frame_huge.csv")]

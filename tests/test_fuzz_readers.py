@@ -30,11 +30,7 @@ EXAMPLES = {"bvh": 200, "trc": 200, "c3d": 200, "markerset": 200, "calibration":
             "detections": 150, "npz": 100, "image": 60, "wand": 150, "edit_script": 150}
 # Crashes found in modules owned elsewhere, reported in docs/reliability.md: those readers still run (so a
 # fix is noticed) but the listed exception types are tolerated.
-TOLERATED = {"npz": [(EOFError, ""), (MemoryError, "Unable to allocate"), (NotImplementedError, "")],
-             "detections": [(Exception, "new-line character seen in unquoted field")],
-             "wand": [(OverflowError, "")],
-             "calibration": [(ValueError, "image sizes must be positive")],
-             "image": [(Exception, "CV_IO_MAX_IMAGE_PIXELS")]}
+TOLERATED: dict[str, list[tuple[type, str]]] = {}
 
 _op = st.tuples(st.sampled_from(mb.MUTATIONS), st.integers(0, 1 << 20), st.integers(0, 255),
                 st.integers(1, 64))

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["BoardObs", "WandObs", "BAProblem", "bundle_adjust", "cam_vector", "rotation_matrix",
-           "board_residuals", "wand_residuals"]
+           "board_residuals", "wand_residuals", "noise_sigmas"]
 
 N_CAM = 15
 
@@ -273,11 +273,45 @@ class _Part:
         return np.einsum("pij,pj->pi", Vinv, t)
 
 
+def noise_sigmas(r: np.ndarray, group: np.ndarray, pool: np.ndarray | None = None, *, min_points: int = 20,
+                 floor_px: float = 1e-3):
+    """Robust noise level per group of 2D residuals r (N, 2) px, group (N,) non-negative ints: 1.4826 x the
+    median absolute deviation of the coordinates (x and y pooled). Returns (sigma per observation (N,) px,
+    {group: sigma px}). A group with fewer than ``min_points`` observations (its own level would be noise)
+    takes its pool's level (``pool`` (N,): a coarser grouping, such as the kind of observation over all
+    cameras), else the level of all residuals; no level is below ``floor_px``."""
+    r = np.asarray(r, np.float64).reshape(-1, 2)
+    group = np.asarray(group, np.int64).reshape(-1)
+    pool = np.zeros(len(group), np.int64) if pool is None else np.asarray(pool, np.int64).reshape(-1)
+
+    def mad(x):
+        x = x.reshape(-1)
+        return max(1.4826 * float(np.median(np.abs(x - np.median(x)))), floor_px)
+
+    overall = mad(r) if len(r) else 1.0
+    pooled = {int(q): (mad(r[pool == q]) if np.sum(pool == q) >= min_points else overall)
+              for q in np.unique(pool)}
+    levels = {}
+    for g in np.unique(group):  # a handful of groups (cameras x kinds), not a loop over observations
+        m = group == g
+        levels[int(g)] = mad(r[m]) if m.sum() >= min_points else pooled[int(pool[m][0])]
+    out = np.full(len(r), overall)
+    if levels:
+        keys = np.array(sorted(levels))
+        out = np.array([levels[k] for k in keys])[np.searchsorted(keys, group)]
+    return out, levels
+
+
 def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0, max_nfev: int = 100,
-                  tol: float = 1e-10, verbose: int = 0):
+                  tol: float = 1e-10, verbose: int = 0, sigma_board: np.ndarray | None = None,
+                  sigma_wand: np.ndarray | None = None):
     """Refine the free camera parameters, every board pose and every wand frame; returns
     (cams (C, 15), poses (P, 6), wand_c (F, 3), wand_d (F, 3) unit, info dict with residuals px per
-    observation, iterations, cost, seconds)."""
+    observation, iterations, cost, seconds).
+
+    sigma_board (N,), sigma_wand (M,): the noise level of each observation (px, in the observations'
+    order; see `noise_sigmas`); given, every residual is divided by its sigma, so the cost is a sum of
+    squared standardised errors and ``f_scale`` is in sigma units. The residuals returned stay in px."""
     import time
 
     from scipy.linalg import cho_factor, cho_solve
@@ -288,12 +322,17 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
     fidx = np.flatnonzero(free.reshape(-1))
     b, w = prob.board, prob.wand
     order_b = order_w = None
+    inv_b = inv_w = None
     if b is not None and len(b.cam):
         order_b = np.lexsort((b.cam, b.pose))
         b = BoardObs(b.cam[order_b], b.pose[order_b], b.obj[order_b], b.xy[order_b])
+        if sigma_board is not None:
+            inv_b = 1.0 / np.asarray(sigma_board, np.float64).reshape(-1)[order_b]
     if w is not None and len(w.cam):
         order_w = np.lexsort((w.cam, w.frame))
         w = WandObs(w.cam[order_w], w.frame[order_w], w.offset[order_w], w.xy[order_w])
+        if sigma_wand is not None:
+            inv_w = 1.0 / np.asarray(sigma_wand, np.float64).reshape(-1)[order_w]
     F = prob.wand_c.shape[0]
     d0 = prob.wand_d
     e1, e2 = _basis(d0) if F else (np.zeros((0, 3)), np.zeros((0, 3)))
@@ -303,13 +342,16 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
     if w is not None and len(w.cam):
         parts.append(("w", _Part(w.cam, w.frame, F, 5, C)))
 
-    def residuals(cams, poses, wv, jac):
+    def residuals(cams, poses, wv, jac, scaled=True):
         out = []
         for kind, _ in parts:
             if kind == "b":
-                out.append(board_residuals(cams, poses, b, jac))
+                rr, s = board_residuals(cams, poses, b, jac), inv_b
             else:
-                out.append(wand_residuals(cams, wv, d0, e1, e2, w, jac))
+                rr, s = wand_residuals(cams, wv, d0, e1, e2, w, jac), inv_w
+            if scaled and s is not None:  # standardised residuals (and their Jacobians)
+                rr = tuple(x * s.reshape((-1,) + (1,) * (x.ndim - 1)) for x in rr) if jac else rr * s[:, None]
+            out.append(rr)
         return out
 
     def robust(res_list):
@@ -388,7 +430,7 @@ def bundle_adjust(prob: BAProblem, *, loss: str = "huber", f_scale: float = 1.0,
         if rel < tol:
             status = "converged"
             break
-    final = residuals(cams, poses, wv, False)
+    final = residuals(cams, poses, wv, False, scaled=False)
     rb = np.zeros((0, 2))
     rw = np.zeros((0, 2))
     if parts and parts[0][0] == "b":

@@ -78,19 +78,31 @@ def find_inputs(images_dir) -> dict[str, tuple[str, list[Path]]]:
 _DETECTORS: dict = {}
 
 
-def _charuco_detector(spec: BoardSpec):
+# For strongly foreshortened markers (a board on the floor seen at 70-80 degrees from its normal): markers
+# a few px tall pass the size filter, wider adaptive-threshold windows, and 8 px per bit cell when the
+# marker is unwarped to read its bits (4 px aliases the thin rows). The bit-error tolerances stay at their
+# defaults, so no more false markers are accepted.
+GRAZING_PARAMETERS = {"minMarkerPerimeterRate": 0.01, "minMarkerDistanceRate": 0.01,
+                      "adaptiveThreshWinSizeMin": 3, "adaptiveThreshWinSizeMax": 53,
+                      "adaptiveThreshWinSizeStep": 4, "perspectiveRemovePixelPerCell": 8}
+
+
+def _charuco_detector(spec: BoardSpec, grazing: bool = False):
     import cv2
 
-    det = _DETECTORS.get(spec)
+    det = _DETECTORS.get((spec, grazing))
     if det is None:
         params = cv2.aruco.DetectorParameters()
         # the default 0.1 px stops the corner refinement early (docs/synth.md, detector notes)
         params.cornerRefinementMinAccuracy = 1e-3
         params.cornerRefinementMaxIterations = 100
+        if grazing:
+            for k, v in GRAZING_PARAMETERS.items():
+                setattr(params, k, v)
         cparams = cv2.aruco.CharucoParameters()
         cparams.tryRefineMarkers = True
         det = cv2.aruco.CharucoDetector(spec.cv_board(), cparams, params)
-        _DETECTORS[spec] = det
+        _DETECTORS[(spec, grazing)] = det
     return det
 
 
@@ -99,13 +111,19 @@ def detect_board(image: np.ndarray, spec: BoardSpec, *, min_corners: int = 6, ma
     reason of `SKIP_REASONS` (ids and xy None then). Checkerboards: ``findChessboardCornersSB`` (sub-pixel
     by design), else ``findChessboardCorners`` + ``cornerSubPix``; ChArUco: ``CharucoDetector`` with tight
     corner refinement. ``max_blur``: the largest mean edge width (``estimateChessboardSharpness``)
-    accepted for checkerboards, as a fraction of the median corner spacing (0: no check)."""
+    accepted for checkerboards, as a fraction of the median corner spacing (0: no check). A ChArUco
+    board found only in part is looked for again with `GRAZING_PARAMETERS` (foreshortened markers), and
+    the detection with more corners kept."""
     import cv2
 
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     if spec.kind == "charuco":
         xy, ids, _, _ = _charuco_detector(spec).detectBoard(image)
+        if ids is None or len(ids) < spec.n_corners:
+            xy2, ids2, _, _ = _charuco_detector(spec, grazing=True).detectBoard(image)
+            if ids2 is not None and len(ids2) > (0 if ids is None else len(ids)):
+                xy, ids = xy2, ids2
         if ids is None or len(ids) == 0:
             return None, None, "no_board"
         ids = ids.reshape(-1).astype(np.int64)
@@ -167,7 +185,10 @@ def _image_task(args):
     import cv2
 
     cv2.setNumThreads(1)
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    except (cv2.error, MemoryError):  # e.g. a header declaring more pixels than OpenCV will allocate
+        img = None
     if img is None:
         return str(path), None, None, None, "unreadable"
     ids, xy, status = detect_board(img, spec, min_corners=min_corners, max_blur=max_blur)

@@ -33,7 +33,9 @@ class CalibrateOptions:
     outlier_factor: float = 3.0  # intrinsics: drop views with RMS above this x the median ...
     outlier_floor_px: float = 0.5  # ... and above this
     robust_loss: str = "huber"  # scipy least_squares loss
-    robust_scale_px: float = 1.0  # where the robust loss starts to bend
+    robust_scale_px: float = 1.0  # where the robust loss starts to bend (first, unweighted adjustment)
+    noise_weighting: bool = True  # re-solve with residuals / their noise level per camera x kind
+    robust_scale_sigma: float = 3.0  # where the robust loss bends in the weighted adjustment (sigmas)
     max_iterations: int = 100  # bundle adjustment function evaluations
     k3_reach: float = 0.6  # fit k3 only for cameras whose points reach this fraction of the image radius
     wand_stride: int = 1  # use every n-th wand frame
@@ -57,6 +59,8 @@ class CalibrateOptions:
                 raise UsageError(f"--{name.replace('_', '-')} must be at least 1, not {getattr(self, name)}")
         if not self.robust_scale_px > 0:
             raise UsageError(f"--robust-scale-px must be positive, not {self.robust_scale_px}")
+        if not self.robust_scale_sigma > 0:
+            raise UsageError(f"--robust-scale-sigma must be positive, not {self.robust_scale_sigma}")
 
 
 @dataclass
@@ -448,11 +452,12 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     pose_names = sorted(T_board, key=lambda v: (v == FLOOR_VIEW, v))
     pose_index = {v: k for k, v in enumerate(pose_names)}
     poses = np.array([np.concatenate(T_to_rt(T_board[v])) for v in pose_names]).reshape(-1, 6)
-    bc, bp, bo, bx = [], [], [], []
+    bc, bp, bo, bx, bk = [], [], [], [], []
     for (c, v), o in obs.items():
         if v not in pose_index or (c, v) not in sym:
             continue
         ids = syms[sym[(c, v)]][1][o.ids]
+        bk.append(np.full(len(ids), int(v == FLOOR_VIEW)))
         bc.append(np.full(len(ids), c))
         bp.append(np.full(len(ids), pose_index[v]))
         bo.append(P[ids])
@@ -512,6 +517,25 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     kw = {"loss": opt.robust_loss, "f_scale": opt.robust_scale_px, "max_nfev": opt.max_iterations}
     sol = bundle_adjust(BAProblem(cams, ext, poses, board_obs, wc0, wd0, wand_obs), **kw)
     seconds = sol[4]["seconds"]
+    noise = None
+    if opt.noise_weighting:
+        # the groups' noise differs several-fold (close board views ~0.03 px, wand blobs ~0.2 px): with equal
+        # weights the many noisy wand residuals swamp the precise board corners. One level per camera x kind
+        # (board, floor, wand) from the first pass's residuals; per view would be too noisy to help.
+        from mocap.calibrate.bundle import noise_sigmas
+
+        kinds = np.concatenate(bk) if bk else np.zeros(0, np.int64)
+        gb = board_obs.cam * 3 + kinds if board_obs is not None else np.zeros(0, np.int64)
+        gw = wand_obs.cam * 3 + 2 if wand_obs is not None else np.zeros(0, np.int64)
+        n_b = len(gb)
+        g = np.concatenate([gb, gw])
+        sig, levels = noise_sigmas(np.concatenate([sol[4]["board_residuals"], sol[4]["wand_residuals"]]),
+                                   g, g % 3)
+        noise = (sig[:n_b] if board_obs is not None else None, sig[n_b:] if wand_obs is not None else None,
+                 levels)
+        kw = {**kw, "f_scale": opt.robust_scale_sigma, "sigma_board": noise[0], "sigma_wand": noise[1]}
+        sol = bundle_adjust(BAProblem(sol[0], ext, sol[1], board_obs, sol[2], sol[3], wand_obs), **kw)
+        seconds += sol[4]["seconds"]
     refined = False
     if refine and free[:, 6:].any():
         sol2 = bundle_adjust(BAProblem(sol[0], free, sol[1], board_obs, sol[2], sol[3], wand_obs), **kw)
@@ -569,6 +593,9 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         rc["board_rms_px"] = _rms(br[mb]) if mb.any() else None
         rc["wand_points"] = int(mw.sum())
         rc["wand_rms_px"] = _rms(wr[mw]) if mw.any() else None
+        if noise is not None:  # the noise levels the adjustment weighted by (px)
+            rc["noise_px"] = {k: noise[2][3 * i + j] for j, k in enumerate(("board", "floor", "wand"))
+                              if 3 * i + j in noise[2]}
         rc["rms_px"] = _rms(np.concatenate([br[mb], wr[mw]]))
         rc["fx"], rc["fy"], rc["cx"], rc["cy"] = (float(x) for x in cams_f[i, 6:10])
         rc["reach"] = float(reach[i])

@@ -79,13 +79,24 @@ def undistort(K, dist, xy):
 def triangulate(Ps: np.ndarray, xn: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Linear (DLT) triangulation: Ps (C, 3, 4) normalised projection matrices [R|t], xn (N, C, 2)
     undistorted normalised coordinates, valid (N, C) bool -> (N, 3) (NaN with fewer than 2 views)."""
-    A1 = xn[..., 0, None] * Ps[None, :, 2] - Ps[None, :, 0]  # (N, C, 4)
-    A2 = xn[..., 1, None] * Ps[None, :, 2] - Ps[None, :, 1]
-    A = np.concatenate([A1, A2], axis=1) * np.concatenate([valid, valid], axis=1)[..., None]
+    xn = np.asarray(xn, np.float64)
+    valid = np.asarray(valid, bool)
+    out = np.full((xn.shape[0], 3), np.nan)
+    ok = valid.sum(axis=1) >= 2
+    if not ok.any():
+        return out
+    x, v = xn[ok], valid[ok]
+    x = np.where(v[..., None], x, 0.0)  # an unseen point may hold NaN: it must not reach the SVD
+    A1 = x[..., 0, None] * Ps[None, :, 2] - Ps[None, :, 0]  # (n, C, 4)
+    A2 = x[..., 1, None] * Ps[None, :, 2] - Ps[None, :, 1]
+    A = np.concatenate([A1, A2], axis=1) * np.concatenate([v, v], axis=1)[..., None]
     _, _, Vt = np.linalg.svd(A)
     X = Vt[:, -1]
-    out = X[:, :3] / X[:, 3:4]
-    out[valid.sum(axis=1) < 2] = np.nan
+    w = X[:, 3]
+    finite = np.abs(w) > 1e-12 * np.linalg.norm(X, axis=1)  # else a point at infinity: NaN
+    Xs = np.full((len(X), 3), np.nan)
+    Xs[finite] = X[finite, :3] / w[finite, None]
+    out[ok] = Xs
     return out
 
 

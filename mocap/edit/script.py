@@ -14,7 +14,8 @@ import tomllib
 from pathlib import Path
 
 from mocap.edit.ops import OPS, Context, apply_op
-from mocap.errors import MocapError, UsageError
+from mocap.errors import FormatError, MocapError, UsageError
+from mocap.io._numparse import quote_found
 
 __all__ = ["load_script", "run_script"]
 
@@ -23,10 +24,19 @@ def load_script(path) -> list[tuple[str, dict]]:
     """[(operation name, options)] of an edit script, checked against the operations' options."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        raw = path.read_bytes()
     except OSError as e:
         raise MocapError(f"{path}: cannot read ({e.strerror or e})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+    bom = 3 if raw.startswith(b"\xef\xbb\xbf") else 0  # a byte order mark is accepted
+    try:
+        text = raw[bom:].decode("utf-8")
+    except UnicodeDecodeError as e:
+        at = bom + e.start
+        raise FormatError(str(path), f"not UTF-8 text (byte {at}: {quote_found(raw[at:at + 4])})",
+                          raw.count(b"\n", 0, at) + 1) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
         raise UsageError(f"{path}: not a valid TOML file ({e})") from None
     extra = sorted(set(data) - {"op"})
     if extra:

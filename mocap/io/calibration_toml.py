@@ -38,6 +38,7 @@ from mocap.skeleton import UNITS_TO_METRES
 
 __all__ = ["read_calibration", "write_calibration", "format_calibration"]
 
+_MAX_SIZE_PX = 1_000_000  # image width / height bound (pixels)
 _CAMERA_KEYS = frozenset({"size", "matrix", "distortions", "rotation", "translation"})
 _HEADER = re.compile(r'^\s*\[\s*(?:"((?:[^"\\]|\\.)*)"|([A-Za-z0-9_.-]+))\s*\]\s*(?:#.*)?$')
 _KEY = re.compile(r'^\s*(?:"((?:[^"\\]|\\.)*)"|([A-Za-z0-9_-]+))\s*=')
@@ -119,6 +120,9 @@ def _camera(path, lines, section, sec, up_y, scale):
     if np.any(size <= 0) or np.any(size != np.round(size)):
         raise FormatError(path, f"[{section}] size: expected two positive whole numbers, found {sec['size']}",
                           lines.of(section, "size"))
+    if np.any(size > _MAX_SIZE_PX):  # also keeps the int64 cast below exact
+        raise FormatError(path, f"[{section}] size: expected at most {_MAX_SIZE_PX} pixels a side, found "
+                          f"{sec['size']}", lines.of(section, "size"))
     K = _array(path, lines, section, sec, "matrix", {(3, 3)}, "a 3x3 matrix [[fx,0,cx],[0,fy,cy],[0,0,1]]")
     if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1 or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise FormatError(path, f"[{section}] matrix: expected [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0,"

@@ -11,15 +11,19 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
+import re
 import warnings
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from mocap.detections import Detections
 from mocap.errors import FormatError
+from mocap.io._numparse import quote_found
 from mocap.io.atomic import write_bytes_atomic
 
 __all__ = ["read_detections", "write_detections", "format_detections_csv"]
@@ -31,6 +35,9 @@ _DTYPES = {"frame": "i8", "x": "f8", "y": "f8", "confidence": "f8"}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _HASH_MUL = np.uint64(1000003)
 _MAX_LINE = 1024
+_INT64 = (-(2**63), 2**63 - 1)
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a member first; an empty archive
+_DEFLATE_RATIO = 1100  # deflate cannot expand more than ~1032:1
 
 
 # ---------------------------------------------------------------------------------------------- reading
@@ -78,7 +85,13 @@ def _diagnose(path: str, text: bytes, columns: list[str], fallback: str) -> bool
         if not line.strip():
             spaces = True
             continue
-        fields = next(csv.reader([line]))
+        if "\r" in line:
+            raise FormatError(path, "a carriage return (CR) inside the line, expected one line end (LF or "
+                              "CRLF) per row", i)
+        try:
+            fields = next(csv.reader([line]))
+        except csv.Error as e:
+            raise FormatError(path, f"cannot split the fields ({e})", i) from None
         if len(fields) != len(columns):
             raise FormatError(path, f"expected {len(columns)} fields ({','.join(columns)}), "
                               f"found {len(fields)}", i)
@@ -89,17 +102,26 @@ def _diagnose(path: str, text: bytes, columns: list[str], fallback: str) -> bool
                 raise FormatError(path, f"{name}: expected {what}, found '' (an empty field)", i)
             if name == "frame":
                 try:
-                    int(v)
+                    f = int(v)
                 except ValueError:
-                    raise FormatError(path, f"frame: expected a whole number, found {value!r}", i) from None
+                    raise FormatError(path, f"frame: expected a whole number, found {quote_found(value)}",
+                                      i) from None
+                if not _INT64[0] <= f <= _INT64[1]:
+                    raise FormatError(path, f"frame: {quote_found(v)} is beyond the 64-bit integer range", i)
             elif name in _DTYPES:
                 try:
                     float(v)
                 except ValueError:
-                    raise FormatError(path, f"{name}: expected a number, found {value!r}", i) from None
+                    raise FormatError(path, f"{name}: expected a number, found {quote_found(value)}",
+                                      i) from None
     if spaces:
         return True
-    raise FormatError(path, f"cannot parse: {fallback}")
+    raise FormatError(path, f"cannot parse: {quote_found(_without_row(fallback), 200)}")
+
+
+def _without_row(message: str) -> str:
+    """numpy's loadtxt message without its 0-based data-row position (not the file's line number)."""
+    return re.sub(r",? at row \d+, column \d+\.?", "", message)
 
 
 def _drop_space_lines(data: bytes) -> bytes:
@@ -149,15 +171,16 @@ def _read_csv(path: str, data: bytes, camera_names, label_names) -> Detections:
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
     end = data.find(b"\n")
-    header = (data if end < 0 else data[:end]).decode("utf-8", "replace").strip()
+    raw_header = (data if end < 0 else data[:end]).strip()
+    header = raw_header.decode("utf-8", "replace")
     columns = [c.strip().lower() for c in header.split(",")]
     for c in _REQUIRED:
         if c not in columns:
-            raise FormatError(path, f"header {header!r}: missing column {c!r} ({_EXPECTED})", 1)
+            raise FormatError(path, f"header {quote_found(raw_header)}: missing column {c!r} ({_EXPECTED})", 1)
     for c in columns:
         if c not in _REQUIRED + _OPTIONAL or columns.count(c) > 1:
             what = "repeated" if columns.count(c) > 1 else "unknown"
-            raise FormatError(path, f"header: {what} column {c!r} ({_EXPECTED})", 1)
+            raise FormatError(path, f"header: {what} column {quote_found(c)} ({_EXPECTED})", 1)
     u = np.frombuffer(data, np.uint8)
     lengths = np.diff(np.concatenate([[-1], np.flatnonzero(u == 10), [u.size]])) - 1
     longest = int(lengths.argmax())
@@ -177,7 +200,7 @@ def _read_csv(path: str, data: bytes, camera_names, label_names) -> Detections:
             break
         except ValueError as e:
             if attempt or not _diagnose(path, data, columns, str(e)):
-                raise FormatError(path, f"cannot parse: {e}") from None
+                raise FormatError(path, f"cannot parse: {quote_found(_without_row(str(e)), 200)}") from None
     _check(path, data, arr["frame"] >= 0, "frame: expected a whole number >= 0")
     for c in ("x", "y", "confidence"):
         if c in columns:
@@ -192,12 +215,54 @@ def _read_csv(path: str, data: bytes, camera_names, label_names) -> Detections:
     return Detections(arr["frame"], camera, xy, cam_names, label, lab_names, conf)
 
 
-def _read_npz(path: str, camera_names, label_names) -> Detections:
+def _npz_member(path: str, zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
+    """One ``.npy`` member, its header checked before anything is allocated: no object (pickled) arrays,
+    and the data it declares (shape x itemsize) must fit in the member's uncompressed size (and in what
+    its compressed size can expand to)."""
+    key = info.filename[:-4]
+    with zf.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version in ((2, 0), (3, 0)):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise FormatError(path, f"array {key!r}: .npy format version {version} not supported")
+        if dtype.hasobject:
+            raise FormatError(path, f"array {key!r}: an object (pickled) array, expected numbers or names")
+        need = math.prod(shape) * dtype.itemsize
+        bound = info.file_size
+        if info.compress_type == zipfile.ZIP_STORED:
+            bound = min(bound, info.compress_size)
+        elif info.compress_type == zipfile.ZIP_DEFLATED:
+            bound = min(bound, _DEFLATE_RATIO * info.compress_size + 1024)
+        if need > bound:
+            raise FormatError(path, f"array {key!r}: the header declares shape {shape} of {dtype} ({need} "
+                              f"bytes), the member holds at most {bound} bytes")
+        arr = np.empty(math.prod(shape), dtype)
+        got = f.readinto(memoryview(arr.view(np.uint8))) if need else 0
+        if got < need:
+            raise FormatError(path, f"array {key!r}: truncated ({got} of {need} bytes)")
+        return arr.reshape(shape[::-1]).transpose() if fortran else arr.reshape(shape)
+
+
+def _npz_arrays(path: str, data: bytes) -> dict[str, np.ndarray]:
+    if not data.startswith(_ZIP_MAGIC):
+        what = "an empty file" if not data else f"starts with {quote_found(data[:8])}"
+        raise FormatError(path, f"not an .npz (zip) file: {what}, expected the zip signature 'PK\\x03\\x04'")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile) as e:
-        raise FormatError(path, f"not a readable .npz: {e}") from None
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            return {info.filename[:-4]: _npz_member(path, zf, info) for info in zf.infolist()
+                    if info.filename.endswith(".npy")}
+    except FormatError:
+        raise
+    except (OSError, ValueError, EOFError, NotImplementedError, RuntimeError, zipfile.BadZipFile, zlib.error,
+            KeyError, OverflowError, MemoryError) as e:
+        raise FormatError(path, f"not a readable .npz: {quote_found(str(e), 200)}") from None
+
+
+def _read_npz(path: str, data: bytes, camera_names, label_names) -> Detections:
+    d = _npz_arrays(path, data)
     for k in _REQUIRED:
         if k not in d:
             raise FormatError(path, f"missing array {k!r} ({_EXPECTED})")
@@ -238,13 +303,18 @@ def _read_npz(path: str, camera_names, label_names) -> Detections:
     frame = d["frame"]
     if frame.dtype.kind not in "iu":
         raise FormatError(path, f"array 'frame': expected integers, found {frame.dtype}")
+    if frame.dtype.kind == "u" and frame.size and frame.max() > _INT64[1]:
+        raise FormatError(path, "array 'frame': a frame index beyond the 64-bit integer range")
+    for k in ("x", "y", "confidence"):
+        if k in d and d[k].dtype.kind not in "iuf":
+            raise FormatError(path, f"array {k!r}: expected real numbers, found {d[k].dtype}")
     xy = np.column_stack([d["x"], d["y"]]).astype(np.float64)
     conf = d["confidence"].astype(np.float64) if "confidence" in d else None
     if frame.size and frame.min() < 0:
         raise FormatError(path, "array 'frame': negative frame index")
     if not np.all(np.isfinite(xy)) or (conf is not None and not np.all(np.isfinite(conf))):
         raise FormatError(path, "non-finite x, y or confidence")
-    return Detections(frame, camera, xy, cam_names, label, lab_names, conf)
+    return Detections(frame.astype(np.int64), camera, xy, cam_names, label, lab_names, conf)
 
 
 def read_detections(path: str | os.PathLike, camera_names=None, label_names=None) -> Detections:
@@ -257,7 +327,7 @@ def read_detections(path: str | os.PathLike, camera_names=None, label_names=None
     except OSError as e:
         raise FormatError(path, f"cannot read: {e.strerror or e}") from None
     if path.lower().endswith(".npz") or data.startswith(b"PK\x03\x04"):
-        return _read_npz(path, camera_names, label_names)
+        return _read_npz(path, data, camera_names, label_names)
     return _read_csv(path, data, camera_names, label_names)
 
 

@@ -21,6 +21,8 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "truth": ("calibration", "markers", "motion", "skeleton", "markerset", "bvh_units", "bvh_up"),
     "subject": ("skeleton", "markerset", "static", "bvh_units", "bvh_up"),
 }
+MAX_FPS = 100_000.0  # Hz: the fastest high-speed mocap cameras run at a few thousand
+MAX_FRAMES = 1_000_000_000  # [session] frames: about 96 days at 120 Hz
 STAGE_TABLES = ("calibration", "reconstruct", "solve", "edit", "export")
 
 
@@ -94,10 +96,42 @@ def load_session(folder) -> Session:
                 raise FormatError(str(path), "edit: expected [[edit]] tables (one per operation)",
                                   s.line_of(name))
         elif not isinstance(value, dict):
-            raise FormatError(str(path), f"{name}: expected a table [{name}], found a value", None)
+            raise FormatError(str(path), f"{name}: expected a table [{name}], found {_kind(value)}",
+                              _top_level_line(text, name))
     for name, keys in KNOWN_KEYS.items():
         check_keys(s, name, s.table(name), keys)
+    for table in ("session", "capture"):
+        _check_rate(s, table)
+    frames = s.table("session").get("frames")
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int)
+                               or not 0 <= frames <= MAX_FRAMES):
+        raise FormatError(str(path), f"[session] frames: expected a whole number from 0 to {MAX_FRAMES}, "
+                          f"found {frames!r}", s.line_of("session", "frames"))
     return s
+
+
+def _check_rate(s: Session, table: str) -> None:
+    fps = s.table(table).get("fps")
+    if fps is None:
+        return
+    ok = isinstance(fps, int | float) and not isinstance(fps, bool) and 0 < fps <= MAX_FPS  # NaN fails too
+    if not ok:
+        raise FormatError(str(s.path), f"[{table}] fps: expected a frame rate in Hz above 0 and at most "
+                          f"{MAX_FPS:g}, found {fps!r}", s.line_of(table, "fps"))
+
+
+def _kind(value) -> str:
+    return f"a value ({type(value).__name__} {value!r:.40})"
+
+
+def _top_level_line(text: str, key: str) -> int | None:
+    """Line of ``key = ...`` before the first table header (a top-level value)."""
+    for n, line in enumerate(text.splitlines(), 1):
+        if re.match(r"^\s*\[", line):
+            return None
+        if re.match(rf"^\s*[\"']?{re.escape(key)}[\"']?\s*=", line):
+            return n
+    return None
 
 
 def _closest(word: str, options) -> str:

@@ -83,6 +83,15 @@ def image_files(folder) -> dict[str, dict[int, Path]]:
     return out
 
 
+def _cv_reason(e) -> str:
+    """The short reason of a cv2.error (its ``err`` text, else the first line), at most 120 characters."""
+    text = str(getattr(e, "err", "") or e).strip().splitlines()
+    reason = text[-1].strip() if text else "OpenCV error"
+    if "CV_IO_MAX_IMAGE_PIXELS" in reason:
+        return "its header declares more pixels than OpenCV reads (CV_IO_MAX_IMAGE_PIXELS)"
+    return reason[:120]
+
+
 def read_image_frames(folder, camera_names, *, threshold: float | None = None, first_frame: int | None = None,
                       min_area: int = 2, max_area: int = 5000) -> Detections:
     """Detections of the blobs in every frame image under ``folder`` (``CAMERA/frame_NNNNNN.png``): camera
@@ -102,7 +111,10 @@ def read_image_frames(folder, camera_names, *, threshold: float | None = None, f
     for cam, frames in files.items():
         c = names.index(cam)
         for num, path in frames.items():
-            img = cv2.imread(os.fspath(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
+            try:
+                img = cv2.imread(os.fspath(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
+            except cv2.error as e:  # e.g. a header declaring more pixels than CV_IO_MAX_IMAGE_PIXELS
+                raise FormatError(str(path), "cannot read the image (" + _cv_reason(e) + ")") from None
             if img is None:
                 raise FormatError(str(path), "cannot read the image (not a PNG/TIFF/BMP/JPEG file?)")
             pts = detect_blobs(img, threshold=threshold, min_area=min_area, max_area=max_area)

@@ -25,7 +25,10 @@ class ReconstructOptions:
     ``min_cameras`` within this distance (metres) in the previous or next frame (0: never);
     labelled_min_cameras: cameras a labelled point needs;
     max_spline_gap: longest gap (frames) filled by a cubic spline; max_rigid_gap: longest gap filled from
-    the other markers of its segment (0: the gap filler's default); fill_gaps: fill gaps at all."""
+    the other markers of its segment (0: the gap filler's default); fill_gaps: fill gaps at all;
+    max_frames: the most frames (last frame index + 1) accepted, and max_detections_per_frame the most
+    detections in one frame (all cameras): both are checked before anything is allocated, so a lying
+    frame index (10^12) fails at once instead of allocating terabytes."""
 
     min_cameras: int = 3
     epipolar_px: float = 2.0
@@ -39,6 +42,8 @@ class ReconstructOptions:
     max_spline_gap: int = 10
     max_rigid_gap: int = 0
     fill_gaps: bool = True
+    max_frames: int = 10_000_000
+    max_detections_per_frame: int = 10_000
 
     def validate(self) -> None:
         if not 2 <= self.min_cameras <= 64:
@@ -60,3 +65,7 @@ class ReconstructOptions:
             raise UsageError(f"max_spline_gap must be >= 0 frames, not {self.max_spline_gap}")
         if self.max_rigid_gap < 0:
             raise UsageError(f"max_rigid_gap must be >= 0 frames, not {self.max_rigid_gap}")
+        for name in ("max_frames", "max_detections_per_frame"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise UsageError(f"{name} must be a whole number >= 1, not {v!r}")

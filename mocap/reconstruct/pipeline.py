@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import os
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +23,7 @@ from mocap.reconstruct.options import ReconstructOptions
 from mocap.reconstruct.points import Points3D
 
 __all__ = ["ReconstructionResult", "PointsResult", "reconstruct", "reconstruct_points", "reconstruct_session",
-           "align_cameras", "check_rate"]
+           "align_cameras", "check_rate", "check_size"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +64,27 @@ def check_rate(rate, where: str = "") -> float:
     return r
 
 
+def check_size(detections: Detections, options: ReconstructOptions, source=None) -> None:
+    """`MocapError` (one line naming ``source``, the file or folder the detections came from) when the
+    detections span more than ``options.max_frames`` frames or hold more than
+    ``options.max_detections_per_frame`` detections in one frame. Cheap (rows are sorted by frame): it
+    runs before anything per frame is allocated."""
+    where = f"{os.fspath(source)}: " if source is not None else "detections: "
+    n = detections.n_frames
+    if n > options.max_frames:
+        raise MocapError(f"{where}frame index {n - 1} makes {n} frames, more than the limit of "
+                         f"{options.max_frames} (raise it with --max-frames if the capture is that long)")
+    frame = detections.frame
+    if frame.size:
+        starts = np.concatenate([[0], np.flatnonzero(frame[1:] != frame[:-1]) + 1])
+        counts = np.diff(np.concatenate([starts, [frame.size]]))
+        worst = int(counts.argmax())
+        if counts[worst] > options.max_detections_per_frame:
+            raise MocapError(f"{where}frame {int(frame[starts[worst]])} has {int(counts[worst])} detections, "
+                             f"more than the limit of {options.max_detections_per_frame} per frame (raise it "
+                             "with --max-detections if that many blobs are real)")
+
+
 def align_cameras(detections: Detections, rig: CameraRig) -> Detections:
     """``detections`` with camera indices in the rig's order; `MocapError` naming a camera of the
     detections that the calibration lacks."""
@@ -98,9 +118,10 @@ def _residual_m(rig: CameraRig, xyz: np.ndarray, error: np.ndarray, used: np.nda
 
 
 def reconstruct_points(detections: Detections, rig: CameraRig, options: ReconstructOptions | None = None,
-                       timings: dict | None = None) -> PointsResult:
+                       timings: dict | None = None, source=None) -> PointsResult:
     """3D points of every frame from ``detections`` (camera names as in ``rig``): labelled detections are
-    triangulated per (frame, label); unlabelled ones go through correspondence first."""
+    triangulated per (frame, label); unlabelled ones go through correspondence first. ``source`` (the
+    detections' file) is named in the size-limit errors (`check_size`)."""
     from mocap.reconstruct.correspondence import correspond
     from mocap.reconstruct.triangulation import (
         _cams_for,
@@ -111,6 +132,7 @@ def reconstruct_points(detections: Detections, rig: CameraRig, options: Reconstr
 
     opt = options or ReconstructOptions()
     opt.validate()
+    check_size(detections, opt, source)
     timings = {} if timings is None else timings
     det = align_cameras(detections, rig)
     n_frames = det.n_frames
@@ -191,21 +213,24 @@ def _labelled_markers(points: Points3D, rate: float, markerset) -> Markers:
 
 
 def reconstruct(detections: Detections, rig: CameraRig, rate, *, markerset=None, skeleton=None,
-                options: ReconstructOptions | None = None) -> ReconstructionResult:
+                options: ReconstructOptions | None = None, source=None) -> ReconstructionResult:
     """Labelled 3D marker trajectories from 2D ``detections`` seen by the calibrated ``rig`` at ``rate``
     Hz. With ``markerset`` and ``skeleton`` the trajectories are labelled with the set's names, else
     named M001...; labelled detections skip correspondence, tracking and labelling. Gaps up to
-    ``options.max_spline_gap`` frames are filled (flagged in ``Markers.filled``)."""
+    ``options.max_spline_gap`` frames are filled (flagged in ``Markers.filled``). ``source``: the file
+    the detections came from, named when they exceed ``options.max_frames`` or
+    ``options.max_detections_per_frame`` (checked first, before any allocation)."""
     from mocap.reconstruct.report import build_report
 
     t_all = time.perf_counter()
     opt = options or ReconstructOptions()
     opt.validate()
     rate = check_rate(rate)
+    check_size(detections, opt, source)
     if markerset is not None and skeleton is None and not detections.labelled:
         raise MocapError("labelling unlabelled detections needs a skeleton with the marker set")
     timings: dict[str, float] = {}
-    pr = reconstruct_points(detections, rig, opt, timings)
+    pr = reconstruct_points(detections, rig, opt, timings, source)
     points = pr.points
     info: dict = {}
     if points.label is not None:
@@ -246,40 +271,36 @@ def reconstruct(detections: Detections, rig: CameraRig, rate, *, markerset=None,
 # -------------------------------------------------------------------------------------------------- session
 
 
-def _session_table(path: Path) -> tuple[dict, str]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MocapError(f"{path}: no session.toml (expected a session folder)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise FormatError(str(path), f"cannot read: {e}") from None
-    try:
-        return tomllib.loads(text), text
-    except tomllib.TOMLDecodeError as e:
-        raise FormatError(str(path), f"TOML syntax: {e}") from None
-
-
 def session_inputs(session_dir) -> dict:
-    """The reconstruct stage's inputs named by ``SESSION/session.toml``: detections, fps, marker set and
-    skeleton (``[subject]``, else ``[truth]``), the BVH units, and ``[reconstruct]``'s options."""
-    root = Path(session_dir)
-    path = root / "session.toml"
-    doc, _ = _session_table(path)
-    cap = doc.get("capture", {}) or {}
-    det = cap.get("detections")
+    """The reconstruct stage's inputs named by ``SESSION/session.toml`` (read and checked by
+    `mocap.pipeline.session.load_session`: unknown tables and keys, values that are not tables, bad
+    rates are errors naming the line): detections, fps, marker set and skeleton (``[subject]``, else
+    ``[truth]``), the BVH units, and ``[reconstruct]``'s options."""
+    from mocap.pipeline.session import load_session
+
+    s = load_session(session_dir)
+    root, path = s.root, s.path
+
+    def text(table, key):
+        v = s.table(table).get(key)
+        if v is not None and not (isinstance(v, str) and v):
+            raise FormatError(str(path), f"[{table}] {key}: expected a file name (a string), found {v!r:.60}",
+                              s.line_of(table, key))
+        return v
+
+    det = text("capture", "detections")
     if not det:
-        raise FormatError(str(path), "[capture] detections: missing (the 2D detections to reconstruct)")
-    sess = doc.get("session", {}) or {}
-    subj, truth = doc.get("subject", {}) or {}, doc.get("truth", {}) or {}
+        raise FormatError(str(path), "[capture] detections: missing (the 2D detections to reconstruct)",
+                          s.line_of("capture"))
 
     def pick(key):
-        v = subj.get(key) or truth.get(key)
-        return root / v if v else None
+        v = text("subject", key) or text("truth", key)
+        return s.file(v) if v else None
 
-    return {"root": root, "path": path, "detections": root / det, "fps": sess.get("fps"),
+    return {"root": root, "path": path, "detections": s.file(det), "fps": s.table("session").get("fps"),
             "markerset": pick("markerset"), "skeleton": pick("skeleton"),
-            "bvh_units": subj.get("bvh_units") or truth.get("bvh_units") or "cm",
-            "options": doc.get("reconstruct", {}) or {}}
+            "bvh_units": text("subject", "bvh_units") or text("truth", "bvh_units") or "cm",
+            "options": s.table("reconstruct")}
 
 
 def session_options(ins: dict) -> ReconstructOptions:
@@ -332,7 +353,8 @@ def reconstruct_session(session_dir, calibration=None, options: ReconstructOptio
         skeleton = read_bvh(ins["skeleton"], units=ins["bvh_units"]).skeleton
     if skeleton is None and not det.labelled:
         markerset = None  # nothing to label with: unnamed trajectories
-    res = reconstruct(det, rig, rate, markerset=markerset, skeleton=skeleton, options=options)
+    res = reconstruct(det, rig, rate, markerset=markerset, skeleton=skeleton, options=options,
+                      source=ins["detections"])
     res.report["inputs"] = {"session": os.fspath(ins["root"]), "detections": os.fspath(ins["detections"]),
                             "calibration": os.fspath(calib)}
     return res

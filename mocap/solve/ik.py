@@ -17,18 +17,18 @@ a weak prior on every non-root joint's rotation (splits an unobservable twist ev
 e.g. two spine joints of which one carries no marker); optional soft joint limits (a penalty on the
 anatomical angles outside their range) and an optional temporal prior (towards a smoothed pose).
 
-Speed: the normal equations (D x D, D the number of parameters) are formed from the analytic Jacobian and
-solved per frame by Cholesky; frames are batched with ``vmap`` in chunks of fixed size (one compiled
-solver per model and chunk size, cached by ``jax``'s persistent compilation cache across runs). Each
-call runs a given number of iterations; the driver (`solve_frames`) re-runs only the frames that have
-not converged, so a take costs what its typical frame needs, not what its slowest frame needs.
+Speed: the normal equations (D x D, D the number of parameters) are formed in closed form from per-joint
+subtree moments of the markers (no Jacobian matrix is built; every static placement is a gather or a mask,
+never a scatter) and solved per frame by Cholesky; frames are batched with ``vmap`` in chunks of fixed
+size (one compiled solver per model and chunk size, cached by ``jax``'s persistent compilation cache
+across runs). Each call runs up to a given number of iterations in a while loop that stops when every
+frame of the chunk has converged; the driver (`solve_frames`) re-runs only the frames that have not
+converged, so a take costs what its typical frame needs, not what its slowest frame needs.
 """
 
 from __future__ import annotations
 
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
@@ -82,9 +82,8 @@ class IKOptions:
     weighted markers, from the linearisation);
     x_tol: or when its largest component is below this (rad or m).
     chunk: frames per compiled batch; small_chunk the batch of the frames that need more iterations.
-    Small batches are the fastest on CPU (the working set stays in cache: 32 frames ran 3.5x faster
-    than 512 on the 2-core machine), and with both 32 a take compiles one shape only.
-    threads: worker threads running chunks at once (0: one per CPU core, at most 8).
+    16 to 64 frames run equally fast on CPU (128 about 20 % slower, 512 much slower: the working set
+    leaves the cache), and with both 32 a take compiles one shape only.
     """
 
     robust_scale: float = 0.03
@@ -99,7 +98,6 @@ class IKOptions:
     x_tol: float = 1e-8
     chunk: int = 32
     small_chunk: int = 32
-    threads: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -494,8 +492,8 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         evaluation becomes the next linearisation point when the step is accepted."""
         wsum = jnp.maximum(jnp.sum(w), 1e-12)
 
-        def body(_, state):
-            q, t, lam, cost, aux, done, iters = state
+        def body(state):
+            k, q, t, lam, cost, aux, done, iters = state
             h, g = linearise(q, t, aux, qref, tref, geom)
             damp = lam * (jnp.diag(h) + 1e-9 * (1.0 + jnp.max(jnp.diag(h))))
             chol = jnp.linalg.cholesky(h + jnp.diag(damp) + 1e-12 * eye)
@@ -514,11 +512,14 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
                                                      (qn, tn, cn, auxn), (q, t, cost, aux))
             lam = jnp.where(done, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
             iters = iters + jnp.where(done, 0, 1)
-            return q, t, lam, cost, aux, done | conv, iters
+            return k + 1, q, t, lam, cost, aux, done | conv, iters
 
         cost, aux = evaluate(q, t, obs, w, qref, tref, geom)
-        state = (q, t, lam0, cost, aux, jnp.array(False), jnp.array(0))
-        q, t, lam, cost, aux, done, iters = jax.lax.fori_loop(0, n_iter, body, state)
+        # A while loop, not a fixed count: under vmap it runs until every frame of the chunk has converged
+        # (or n_iter), so a chunk of easy frames stops early.
+        state = (jnp.array(0), q, t, lam0, cost, aux, jnp.array(False), jnp.array(0))
+        _, q, t, lam, cost, aux, done, iters = jax.lax.while_loop(
+            lambda s: (s[0] < n_iter) & ~s[6], body, state)
         return q, t, lam, cost, done, iters
 
     batched = jax.vmap(one_frame, in_axes=(0, 0, 0, 0, 0, 0, None, 0, None))
@@ -565,7 +566,7 @@ def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: in
     hit = _compiled.cache_info().hits
     # Only the kernel's settings key the compiled function (not the iteration counts or chunk sizes).
     kernel_opts = replace(opts, first_iterations=0, more_iterations=0, max_iterations=0, chunk=0,
-                          small_chunk=0, threads=0, smooth_weight=0.0, smooth_translation_weight=0.0)
+                          small_chunk=0, smooth_weight=0.0, smooth_translation_weight=0.0)
     fn, secs = _compiled(model.key, _Ref(model), kernel_opts, use_smooth, batch)
     return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
 
@@ -621,7 +622,6 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     compile_s = 0.0
     solve_s = 0.0
     calls = 0
-    threads = opts.threads or min(os.cpu_count() or 1, 8)
     if F == 0 or model.n_dofs == 0:
         return IKResult(q, t, iters, np.ones(F, bool), np.zeros(F), 0.0, 0.0, 0)
     big = min(bucket(F, min(opts.small_chunk, opts.chunk)), opts.chunk)
@@ -634,11 +634,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
         fn, secs = compiled_solver(model, opts, True, size)
         compile_s += secs
         t0 = time.perf_counter()
-        # Chunks are independent: two worker threads run them (XLA releases the GIL while it computes),
-        # so both cores work; each chunk's results are written back to its own frames.
-        starts = list(range(0, todo.size, size))
-
-        def run_chunk(start, size=size, fn=fn, n_iter=n_iter):
+        for start in range(0, todo.size, size):
             idx = todo[start:start + size]
             pad = np.concatenate([idx, np.full(size - idx.size, idx[-1])])
             out = fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter), lam[pad], geom)
@@ -647,14 +643,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
             q[idx], t[idx], lam[idx], cost[idx] = qo[:n], to[:n], lo[:n], co[:n]
             done[idx] = do[:n]
             iters[idx] += io[:n]
-
-        if threads > 1 and len(starts) > 1:
-            with ThreadPoolExecutor(min(threads, len(starts))) as ex:
-                list(ex.map(run_chunk, starts))
-        else:
-            for start in starts:
-                run_chunk(start)
-        calls += len(starts)
+            calls += 1
         solve_s += time.perf_counter() - t0
         used += n_iter
         todo = np.flatnonzero(~done)

@@ -358,31 +358,74 @@ def write_wand_csv(path: str | os.PathLike, det: WandDetections, camera_names, *
                               overwrite=overwrite)
 
 
+def _wand_field_error(path, lineno, cols, has_marker) -> str:
+    """The message for the first field of ``cols`` (object array of bytes, one row a data line) that is
+    not a number of its column (error path only: a loop over rows)."""
+    from mocap.io._numparse import quote_found
+
+    names = ("frame", "x", "y") + (("marker",) if has_marker else ())
+    for k in range(cols.shape[0]):
+        for name, j in zip(names, (0, 2, 3, 4), strict=False):
+            v = cols[k, j]
+            try:
+                n = int(v) if name in ("frame", "marker") else float(v)
+            except ValueError:
+                what = "a whole number" if name in ("frame", "marker") else "a number"
+                return f"{path}: line {lineno[k]}: {name}: expected {what}, found {quote_found(v.strip())}"
+            if isinstance(n, int) and not -(2**63) <= n < 2**63:
+                return (f"{path}: line {lineno[k]}: {name}: {quote_found(v.strip())} is beyond the 64-bit "
+                        "range")
+    return f"{path}: a frame, x, y or marker value is not a number"
+
+
 def read_wand_csv(path: str | os.PathLike, camera_names) -> WandDetections:
     """Read a wand CSV (with or without the ``marker`` column: -1 when absent); cameras by name in
-    ``camera_names``. ValueError naming the file on a bad header, row, number or an unknown camera."""
+    ``camera_names``. A UTF-8 byte order mark and CRLF line ends are accepted. ValueError naming the file
+    and the line on a bad header, row, number (frames whole and >= 0, pixels finite) or an unknown
+    camera."""
+    from mocap.io._numparse import quote_found
+
     text = Path(path).read_bytes()
+    if text.startswith(b"\xef\xbb\xbf"):
+        text = text[3:]
     lines = text.splitlines()
-    head = lines[0].decode().strip() if lines else ""
+    raw_head = lines[0].strip() if lines else b""
+    head = raw_head.decode("utf-8", "replace")
     if head not in ("frame,camera,x,y", "frame,camera,x,y,marker"):
-        raise ValueError(f"{path}: header {head!r}, expected frame,camera,x,y[,marker]")
+        raise ValueError(f"{path}: line 1: header {quote_found(raw_head)}, expected "
+                         "frame,camera,x,y[,marker]")
     has_marker = head.endswith(",marker")
     ncol = 5 if has_marker else 4
-    if len(lines) < 2:
+    numbered = [(i, ln) for i, ln in enumerate(lines[1:], 2) if ln.strip()]
+    if not numbered:
         z = np.zeros(0, np.int64)
         return WandDetections(z, z, np.zeros((0, 2)), z)
-    cols = np.array([ln.split(b",") for ln in lines[1:] if ln.strip()], dtype=object)
-    if cols.ndim != 2 or cols.shape[1] != ncol:
-        raise ValueError(f"{path}: every row needs {ncol} columns")
+    lineno = np.array([i for i, _ in numbered], np.int64)
+    rows = [ln.split(b",") for _, ln in numbered]
+    width = np.array([len(r) for r in rows])
+    if np.any(width != ncol):
+        k = int(np.flatnonzero(width != ncol)[0])
+        raise ValueError(f"{path}: line {lineno[k]}: expected {ncol} fields ({head}), found {width[k]}")
+    cols = np.empty((len(rows), ncol), dtype=object)
+    cols[:] = rows
     index = {n.encode(): i for i, n in enumerate(camera_names)}
     unknown = set(cols[:, 1].tolist()) - set(index)
     if unknown:
-        raise ValueError(f"{path}: unknown camera {sorted(unknown)[0].decode()!r}")
+        k = next(k for k in range(cols.shape[0]) if cols[k, 1] in unknown)
+        raise ValueError(f"{path}: line {lineno[k]}: unknown camera {quote_found(cols[k, 1])} (expected one "
+                         f"of {', '.join(camera_names)})")
     cam = np.array([index[n] for n in cols[:, 1].tolist()], np.int64)
     try:
         frame = cols[:, 0].astype(np.int64)
         xy = cols[:, 2:4].astype(np.float64)
         marker = cols[:, 4].astype(np.int64) if has_marker else np.full(len(frame), -1, np.int64)
-    except ValueError as e:
-        raise ValueError(f"{path}: a frame, x, y or marker value is not a number ({e})") from None
+    except (ValueError, OverflowError, TypeError):
+        raise ValueError(_wand_field_error(path, lineno, cols, has_marker)) from None
+    for ok, what in ((frame >= 0, "frame: expected a whole number >= 0"),
+                     (np.isfinite(xy).all(axis=1), "x, y: expected finite pixel coordinates"),
+                     (marker >= -1, "marker: expected an index >= 0 (or -1: unknown)")):
+        if not ok.all():
+            k = int(np.flatnonzero(~ok)[0])
+            found = b",".join(cols[k]).decode("utf-8", "replace")
+            raise ValueError(f"{path}: line {lineno[k]}: {what}, found {quote_found(found)}")
     return WandDetections(frame, cam, xy, marker)
