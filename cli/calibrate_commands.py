@@ -45,6 +45,9 @@ def register(sub) -> None:
                         "(default unless --intrinsics without wand)")
     g.add_argument("--fixed-intrinsics", dest="refine_intrinsics", action="store_false",
                    help="keep the intrinsics fixed in the bundle adjustment")
+    p.add_argument("--equal-weights", action="store_true",
+                   help="weight every residual alike in the bundle adjustment (default: by the noise level "
+                        "of its camera and kind: board, floor, wand)")
     p.add_argument("--workers", type=int, help="detection processes (default: CPU count, at most 8)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--check", metavar="FILE", help="re-read a calibration TOML and print its summary")
@@ -85,6 +88,8 @@ def run_calibrate(args) -> int:
         kw["refine_intrinsics"] = args.refine_intrinsics
     if args.workers is not None:
         kw["workers"] = args.workers
+    if args.equal_weights:
+        kw["noise_weighting"] = False
     if session:
         given = [f for f, v in (("--board", args.board), ("--floor", args.floor), ("--wand", args.wand),
                                 ("--wand-spacing", args.wand_spacing), ("--intrinsics", args.intrinsics),

@@ -446,3 +446,67 @@ def test_path_problems(argv_kind, corpus, tmp_path, capsys):
     assert rc in (1, 2) and len(err.splitlines()) == 1 and "internal error" not in err, err
     assert {p.name: _snapshot(p) for p in (bvh, trc)} == before
     assert _listing(tmp_path) == {"in.bvh", "in.trc", "dir.bvh"}
+
+
+# ------------------------------------------------------------------- the fixed bugs: their exact messages
+
+
+def test_wand_messages_name_the_line(tmp_path):
+    """read_wand (read_wand_csv): a BOM accepted; NaN / inf pixels, negative or 64-bit-overflowing frames,
+    bytes that are not UTF-8 refused naming the file and the line; a junk header quoted short."""
+    from mocap.calibrate.wand import read_wand
+
+    good = mb.WAND
+    p = tmp_path / "w.csv"
+    p.write_bytes(b"\xef\xbb\xbf" + good.replace(b"\n", b"\r\n"))
+    ref = tmp_path / "ref.csv"
+    ref.write_bytes(good)
+    for a, b in zip(read_wand(p, ["cam01", "cam02"]), read_wand(ref, ["cam01", "cam02"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    cases = [(good.replace(b"1221.7009", b"nan"), "line 2: x, y: expected finite pixel coordinates"),
+             (good.replace(b"445.7919", b"-inf"), "line 2: x, y: expected finite pixel coordinates"),
+             (good.replace(b"1,cam02", b"-1,cam02"), "line 5: frame: expected a whole number >= 0"),
+             (good.replace(b"1,cam02", b"99999999999999999999,cam02"),
+              "line 5: frame: '99999999999999999999' is beyond the 64-bit range"),
+             (good.replace(b"300.5", b"30\xff.5"), "line 5: x: expected a number, found '30\\xff.5'"),
+             (good.replace(b"cam02", b"cam\xe902"), "line 5: unknown camera 'cam\\xe902'"),
+             (b"\x00" * 1024 + b"\n" + good, "line 1: header '\\x00\\x00")]
+    for data, needle in cases:
+        p.write_bytes(data)
+        with pytest.raises(MocapError) as e:
+            read_wand(p, ["cam01", "cam02"])
+        msg = str(e.value)
+        assert msg.startswith(f"{p}: {needle}"), msg
+        assert msg.isprintable() and len(msg) - len(str(p)) < 260, msg
+
+
+def test_edit_script_not_utf8_is_a_format_error(tmp_path, capsys):
+    """A script that is not UTF-8: exit 1 (a bad file, not a bad command line), the file and the line of
+    the byte; a byte order mark is accepted."""
+    from mocap.edit.script import load_script
+    from mocap.errors import FormatError
+
+    p = tmp_path / "s.toml"
+    p.write_bytes(mb.EDIT_SCRIPT.replace(b'"cut"', b'"c\xffut"'))
+    with pytest.raises(FormatError, match=r"s\.toml:\d+: not UTF-8 text \(byte \d+: '\\xff") as e:
+        load_script(p)
+    assert e.value.line == mb.EDIT_SCRIPT[:mb.EDIT_SCRIPT.index(b'"cut"')].count(b"\n") + 1
+    bvh = tmp_path / "in.bvh"
+    bvh.write_bytes(mb.BVH)
+    rc, _, err, _ = _run(["edit", bvh, "-o", tmp_path / "o.bvh", "--script", p], capsys)
+    assert rc == 1 and len(err.splitlines()) == 1 and str(p) in err, err
+    p.write_bytes(b"\xef\xbb\xbf" + mb.EDIT_SCRIPT)
+    (tmp_path / "plain.toml").write_bytes(mb.EDIT_SCRIPT)
+    assert load_script(p) == load_script(tmp_path / "plain.toml")
+
+
+def test_calibration_size_bounded(tmp_path):
+    from mocap.errors import FormatError
+    from mocap.io.calibration_toml import read_calibration
+
+    p = tmp_path / "c.toml"
+    for size in (b"99999999999999999999", b"1000001"):
+        p.write_bytes(mb.CALIBRATION.replace(b"size = [", b"size = [" + size + b", 480] #", 1))
+        with pytest.raises(FormatError, match=r"c\.toml:\d+: \[cam_0\] size: expected at most 1000000 pixels "
+                                              r"a side, found \[" + size.decode()):
+            read_calibration(p)

@@ -195,3 +195,47 @@ def test_robust_loss_ignores_outliers():
         res[loss] = np.abs(out[:, 3:6] - cams[:, 3:6]).max()
     assert res["huber"] < 1e-3  # metres
     assert res["huber"] < res["linear"] / 3
+
+
+def test_noise_sigmas_per_group_robust_and_pooled():
+    from mocap.calibrate.bundle import noise_sigmas
+
+    rng = np.random.default_rng(6)
+    r = np.concatenate([rng.normal(0, 0.03, (4000, 2)), rng.normal(0, 0.2, (4000, 2)),
+                        rng.normal(0, 0.05, (10, 2))])
+    r[:200] += 30.0  # outliers: 5 % of group 0, the MAD ignores them
+    group = np.repeat([0, 1, 2], [4000, 4000, 10])
+    pool = np.repeat([0, 1, 0], [4000, 4000, 10])
+    sig, levels = noise_sigmas(r, group, pool)
+    assert abs(levels[0] / 0.03 - 1) < 0.1 and abs(levels[1] / 0.2 - 1) < 0.05
+    assert abs(levels[2] / levels[0] - 1) < 0.01  # too few of its own (0.05): its pool's level, ~0.03
+    np.testing.assert_array_equal(sig, np.array([levels[g] for g in group]))
+    sig, levels = noise_sigmas(np.zeros((50, 2)), np.zeros(50, np.int64))
+    assert levels[0] == 1e-3  # never zero: the weights stay finite
+
+
+def test_noise_weights_rescale_cost_not_solution_and_help_with_mixed_noise():
+    """Weights by each camera's noise: the same solution for a common scale (linear loss), residuals still
+    in px; with one camera 10x noisier, the weighted solution is closer to the truth."""
+    rng = np.random.default_rng(8)
+    cams, poses, b = _exact_problem(rng)
+    uv = b.xy.copy()
+    sig_cam = np.array([0.02, 0.02, 0.2, 0.02])
+    sig = sig_cam[b.cam]
+    errs = {"equal": [], "weighted": []}
+    for trial in range(3):
+        xy = uv + rng.normal(0, 1, uv.shape) * sig[:, None]
+        bb = BoardObs(b.cam, b.pose, b.obj, xy)
+        free = np.zeros((4, 15), bool)
+        free[1:, :6] = True
+        none = np.zeros((0, 3))
+        prob = BAProblem(cams.copy(), free, poses.copy(), bb, none, none, None)
+        a = bundle_adjust(prob, loss="linear")
+        c = bundle_adjust(prob, loss="linear", sigma_board=np.full(len(sig), 0.37))
+        if trial == 0:
+            np.testing.assert_allclose(c[0], a[0], atol=1e-9)
+            np.testing.assert_allclose(c[4]["board_residuals"], a[4]["board_residuals"], atol=1e-9)
+        wt = bundle_adjust(prob, loss="huber", f_scale=3.0, sigma_board=sig)
+        for key, sol in (("equal", a), ("weighted", wt)):
+            errs[key].append(np.abs(sol[0][:, 3:6] - cams[:, 3:6]).max())
+    assert np.mean(errs["weighted"]) < 0.6 * np.mean(errs["equal"])

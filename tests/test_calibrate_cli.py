@@ -101,6 +101,20 @@ def test_usage_errors(tmp_path, capsys):
     assert "no camera folders" in capsys.readouterr().err
 
 
+def test_session_toml_not_utf8_is_one_line_error(tmp_path, capsys):
+    from mocap.calibrate import calibrate_session
+    from mocap.errors import FormatError
+
+    (tmp_path / "session.toml").write_bytes(b'[calibration]\nboard = "caf\xe9"\n')
+    with pytest.raises(FormatError, match="not UTF-8") as e:
+        calibrate_session(tmp_path)
+    assert str(tmp_path / "session.toml") in str(e.value)
+    assert main(["calibrate", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "session.toml" in err and "UTF-8" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_session_rejects_input_flags(session, capsys):
     assert main(["calibrate", str(session), "--board", "checkerboard:4x7:0.06", "-o", "x.toml"]) == 2
     assert "session.toml" in capsys.readouterr().err

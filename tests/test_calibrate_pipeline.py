@@ -65,6 +65,10 @@ def test_noise_floor_and_accuracy(scene):
     # 2D RMS of N(0, noise) per axis is sqrt(2) noise, less the parameters' share of the degrees of freedom
     assert r.report["error_px"] < 1.2 * np.sqrt(2) * noise
     assert r.report["error_px"] > 0.8 * np.sqrt(2) * noise
+    # the noise levels the adjustment weighted by (from the first pass, intrinsics still from
+    # calibrateCamera): about the injected noise per axis
+    levels = [c["noise_px"]["board"] for c in r.report["cameras"]]
+    assert 0.7 * noise < min(levels) and max(levels) < 1.3 * noise, levels
     e = _errors(r.rig, rig)
     # a board-only wave of 40 poses leaves the principal point and tangential distortion correlated (see
     # docs/calibration.md): these bounds are loose; exactness is tested without noise above
@@ -282,3 +286,81 @@ def test_bad_spec_is_usage_error():
         calibrate("/nonexistent", "charuco:7x5:0.16")
     with pytest.raises(UsageError, match="distortion"):
         calibrate("/nonexistent", CHARUCO.spec, options=CalibrateOptions(distortion="k9"))
+
+
+def _png_declaring(width: int, height: int) -> bytes:
+    """A PNG header declaring width x height grey pixels (and a few bytes of data)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0" * 16)) + chunk(b"IEND", b""))
+
+
+def test_huge_declared_png_is_unreadable_not_a_crash(tmp_path):
+    """cv2.imread raises cv2.error (not None) on a header of 100000 x 100000 pixels."""
+    import cv2
+
+    from mocap.calibrate.detect import detect_all
+
+    (tmp_path / "camA").mkdir()
+    cv2.imwrite(str(tmp_path / "camA" / "0000.png"), np.full((120, 160), 128, np.uint8))
+    (tmp_path / "camA" / "0001.png").write_bytes(_png_declaring(100000, 100000))
+    with pytest.raises(cv2.error):
+        cv2.imread(str(tmp_path / "camA" / "0001.png"), cv2.IMREAD_GRAYSCALE)
+    det = detect_all(tmp_path, CHARUCO, workers=1)
+    assert det["camA"].skipped == {"no_board": ["0000"], "unreadable": ["0001"]}
+
+
+def test_charuco_on_the_floor_at_a_grazing_angle():
+    """A camera of the default rig sees the floor board at ~75 degrees from its normal: the default ArUco
+    parameters find no marker (they are a few px tall); the retry with `GRAZING_PARAMETERS` finds the whole
+    board, at the true corners."""
+    from mocap.calibrate.detect import _charuco_detector, detect_board
+    from mocap.synth.board_render import render_board_view, visible_corners
+
+    rig = make_rig([-1.5, -1.5, 0.0], [1.5, 1.5, 2.0], resolution=(2048, 1088))
+    pose = floor_pose(CHARUCO)
+    img = render_board_view(CHARUCO, rig, 2, pose, blur_sigma_px=0.7, noise_std=2.0,
+                            rng=np.random.default_rng(2))
+    uv, ok = visible_corners(CHARUCO, rig, 2, pose)
+    assert ok.all()
+    assert _charuco_detector(CHARUCO).detectBoard(img)[1] is None
+    ids, xy, status = detect_board(img, CHARUCO)
+    assert status == "ok" and len(ids) == CHARUCO.n_corners
+    e = np.linalg.norm(xy - uv[ids], axis=1)
+    assert np.median(e) < 0.15  # px; a few of the farthest corners are off by ~1.5 px (squares ~4 px tall)
+
+
+def test_triangulate_only_points_seen_twice():
+    import warnings
+
+    from mocap.calibrate.wand import triangulate
+
+    rng = np.random.default_rng(3)
+    R = [np.eye(3), _rot([0.0, 0.3, 0.0]), _rot([0.2, -0.3, 0.0])]
+    Ps = np.stack([np.hstack([r, np.array([[0.5 * i], [0.0], [0.0]])]) for i, r in enumerate(R)])
+    X = rng.uniform(-0.5, 0.5, (6, 3)) + [0, 0, 4.0]
+    xh = np.einsum("cij,nj->nci", Ps, np.column_stack([X, np.ones(6)]))
+    xn = xh[..., :2] / xh[..., 2:]
+    valid = np.ones((6, 3), bool)
+    valid[0] = [True, False, False]  # one view: NaN
+    valid[1] = False  # none
+    valid[2] = [False, True, True]
+    xn[1] = np.nan  # unseen observations may hold NaN
+    xn[2, 0] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = triangulate(Ps, xn, valid)
+        assert np.isnan(triangulate(Ps, xn[:2], valid[:2])).all()
+    assert np.isnan(out[:2]).all()
+    np.testing.assert_allclose(out[2:], X[2:], atol=1e-9)
+
+
+def _rot(rvec):
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(rvec, np.float64))[0]

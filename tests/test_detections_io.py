@@ -179,3 +179,110 @@ def test_large_file_is_fast(tmp_path):
     t2 = time.perf_counter()
     same(d, back)
     assert t1 - t0 < 5 and t2 - t1 < 5, (t1 - t0, t2 - t1)
+
+
+# ------------------------------------------------------------------------- broken files: the reliability bugs
+
+
+def _npz_bytes_of(arrays):
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for k, v in arrays.items():
+            m = io.BytesIO()
+            np.lib.format.write_array(m, np.asarray(v))
+            zf.writestr(f"{k}.npy", m.getvalue())
+    return buf.getvalue()
+
+
+GOOD = {"frame": np.array([0, 0, 1]), "camera": np.array([0, 1, 0]), "x": np.array([1.0, 2.0, 3.0]),
+        "y": np.array([4.0, 5.0, 6.0]), "camera_names": np.array(["cam01", "cam02"])}
+
+
+def test_npz_not_a_zip(tmp_path):
+    """An empty file or junk named .npz: 'not an .npz (zip) file', never numpy's allow_pickle advice."""
+    for name, data in (("empty.npz", b""), ("junk.npz", b"\x93NUMPY junk \x00\xff" * 20)):
+        p = tmp_path / name
+        p.write_bytes(data)
+        with pytest.raises(FormatError, match=r"not an \.npz \(zip\) file") as e:
+            read_detections(p)
+        assert str(p) in str(e.value) and "pickle" not in str(e.value)
+
+
+def test_npz_header_declaring_too_much_is_not_allocated(tmp_path):
+    """An .npy member whose header declares 10^12 elements: refused from the header and the member's
+    size, without allocating (the message names the array, the shape and the sizes)."""
+    import io
+    import zipfile
+
+    head = "{'descr': '<i8', 'fortran_order': False, 'shape': (1000000000000,), }"
+    head = head + " " * (63 - (len(head) + 10) % 64) + "\n"
+    lie = np.lib.format.magic(1, 0) + np.uint16(len(head)).tobytes() + head.encode() + bytes(16)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("frame.npy", lie)
+        for k, v in GOOD.items():
+            if k != "frame":
+                m = io.BytesIO()
+                np.lib.format.write_array(m, v)
+                zf.writestr(f"{k}.npy", m.getvalue())
+    p = tmp_path / "lie.npz"
+    p.write_bytes(buf.getvalue())
+    t = time.perf_counter()
+    with pytest.raises(FormatError, match=r"array 'frame': the header declares shape \(1000000000000,\) of "
+                                          r"int64 \(8000000000000 bytes\), the member holds at most"):
+        read_detections(p)
+    assert time.perf_counter() - t < 1.0
+
+
+def test_npz_unknown_compression_and_complex(tmp_path):
+    import struct
+
+    data = bytearray(_npz_bytes_of(GOOD))
+    for sig, off in ((b"PK\x03\x04", 8), (b"PK\x01\x02", 10)):
+        i = data.find(sig)
+        while i >= 0:
+            data[i + off:i + off + 2] = struct.pack("<H", 99)
+            i = data.find(sig, i + 4)
+    p = tmp_path / "method.npz"
+    p.write_bytes(bytes(data))
+    with pytest.raises(FormatError, match="not a readable .npz: 'That compression method is not supported'"):
+        read_detections(p)
+    p = tmp_path / "complex.npz"
+    p.write_bytes(_npz_bytes_of({**GOOD, "x": np.array([1 + 1j, 2, 3])}))
+    with pytest.raises(FormatError, match=r"array 'x': expected real numbers, found complex128"):
+        read_detections(p)
+    p = tmp_path / "object.npz"
+    p.write_bytes(_npz_bytes_of({**GOOD, "x": np.array([1, "a", None], dtype=object)}))
+    with pytest.raises(FormatError, match=r"array 'x': an object \(pickled\) array"):
+        read_detections(p)
+    p = tmp_path / "ok.npz"
+    p.write_bytes(_npz_bytes_of({**GOOD, "x": np.array([1, 2, 3], np.int32), "frame": np.array([0, 0, 1],
+                                                                                                np.uint8)}))
+    d = read_detections(p)
+    assert d.xy[:, 0].tolist() == [1.0, 2.0, 3.0] and d.frame.tolist() == [0, 0, 1]
+    assert d.frame.dtype == np.int64
+
+
+@pytest.mark.parametrize("body,match,line", [
+    (b"frame,camera,x,y\r\n0,cam01,1.0,2.0\r\n0,cam02,3\r.5,4.0\r\n", "a carriage return", 3),
+    (b"frame,camera,x,y\n0,cam01,1.0,2.0\n1,cam01,1.0,2.0\n99999999999999999999,cam01,1.0,2.0\n",
+     r"frame: '99999999999999999999' is beyond the 64-bit integer range", 4),
+])
+def test_csv_errors_name_the_file_line(tmp_path, body, match, line):
+    p = tmp_path / "d.csv"
+    p.write_bytes(body)
+    with pytest.raises(FormatError, match=match) as e:
+        read_detections(p)
+    assert e.value.line == line and "at row" not in str(e.value)
+
+
+def test_junk_header_quoted_short(tmp_path):
+    p = tmp_path / "d.csv"
+    p.write_bytes(b"\x00" * 1024 + b"\n0,cam01,1,2\n")
+    with pytest.raises(FormatError, match="missing column 'frame'") as e:
+        read_detections(p)
+    msg = str(e.value)
+    assert len(msg) - len(str(p)) < 300 and msg.isprintable() and "..." in msg

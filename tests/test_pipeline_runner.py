@@ -227,3 +227,31 @@ def test_numpy_in_reports_becomes_json(tmp_path):
     json.dumps(res)  # the run summary is plain JSON
     rep = json.loads((root / "output" / "reports" / "a.json").read_text())
     assert rep["timings"] == {"t": 0.5}
+
+
+@pytest.mark.parametrize("text,match", [
+    ("[session]\nname = 'x'\nfps = 0\n", r"session.toml:3: \[session\] fps: expected a frame rate in Hz "
+                                           r"above 0"),
+    ("[session]\nfps = -120.0\n", r":2: \[session\] fps: .* found -120.0"),
+    ("[session]\nfps = nan\n", r":2: \[session\] fps: .* found nan"),
+    ("[session]\nfps = 1e9\n", r":2: \[session\] fps: .*at most 100000"),
+    ("[session]\nfps = true\n", r":2: \[session\] fps"),
+    ("[capture]\nfps = 'fast'\n", r":2: \[capture\] fps"),
+    ("[session]\nfps = 120\nframes = 1000000000000\n", r":3: \[session\] frames: expected a whole number "
+                                                          r"from 0"),
+    ("[session]\nframes = -1\n", r":2: \[session\] frames"),
+    ("[session]\nframes = 2.5\n", r":2: \[session\] frames"),
+    ("capture = 3\n[session]\nfps = 120\n", r"session.toml:1: capture: expected a table \[capture\], found a "
+                                            r"value \(int 3\)"),
+])
+def test_session_values_checked(tmp_path, text, match):
+    """load_session refuses rates outside (0, 100000] Hz (NaN too), frame counts outside [0, 10^9] and
+    values where a table belongs, naming the line."""
+    (tmp_path / "session.toml").write_text(text)
+    with pytest.raises(FormatError, match=match):
+        load_session(tmp_path)
+
+
+def test_session_values_accepted(tmp_path):
+    (tmp_path / "session.toml").write_text("[session]\nfps = 100000\nframes = 0\n[capture]\nfps = 59.94\n")
+    assert load_session(tmp_path).data["session"]["fps"] == 100000

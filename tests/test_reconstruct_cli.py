@@ -126,3 +126,74 @@ def test_bad_detections(session, tmp_path, capsys):
                        session / "truth" / "calibration.toml", "-o", tmp_path / "o.trc", "--fps", 120)
     assert code == 1 and "num.csv:8: y: expected a number" in err
     assert not (tmp_path / "o.trc").exists()
+
+
+def test_max_frames_guard(session, tmp_path, capsys):
+    """A lying frame index fails at once (before any per-frame allocation), one line naming the file, the
+    value and the flag; --max-frames raises the limit, and a limit below the capture refuses it."""
+    lines = (session / "capture" / "detections.csv").read_text().splitlines()
+    lines[-1] = ",".join(["1000000000000"] + lines[-1].split(",")[1:])
+    (tmp_path / "huge.csv").write_text("\n".join(lines) + "\n")
+    calib = session / "truth" / "calibration.toml"
+    out = tmp_path / "o.trc"
+    code, _, err = run(capsys, "reconstruct", tmp_path / "huge.csv", "--calibration", calib, "-o", out,
+                       "--fps", 120)
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert str(tmp_path / "huge.csv") in err and "1000000000000" in err and "--max-frames" in err, err
+    assert "10000000" in err and not out.exists()
+    code, _, err = run(capsys, "reconstruct", session / "capture" / "detections.csv", "--calibration", calib,
+                       "-o", out, "--fps", 120, "--max-frames", 60)
+    assert code == 1 and "makes 61 frames" in err and "limit of 60" in err and not out.exists(), err
+    code, _, err = run(capsys, "reconstruct", session / "capture" / "detections.csv", "--calibration", calib,
+                       "-o", out, "--fps", 120, "--max-frames", 61)
+    assert code == 0 and read_trc(out).n_frames == 61, err
+
+
+def test_max_detections_guard(session, tmp_path, capsys):
+    det = session / "capture" / "detections.csv"
+    from mocap.io.detections import read_detections
+
+    worst = int(np.bincount(read_detections(det).frame).max())
+    calib = session / "truth" / "calibration.toml"
+    out = tmp_path / "o.trc"
+    code, _, err = run(capsys, "reconstruct", det, "--calibration", calib, "-o", out, "--fps", 120,
+                       "--max-detections", worst - 1)
+    assert code == 1 and len(err.strip().splitlines()) == 1 and str(det) in err, err
+    assert f"has {worst} detections" in err and f"limit of {worst - 1}" in err and "--max-detections" in err
+    assert not out.exists()
+    code, _, err = run(capsys, "reconstruct", det, "--calibration", calib, "-o", out, "--fps", 120,
+                       "--max-detections", worst)
+    assert code == 0, err
+
+
+@pytest.mark.parametrize("flag", ["--max-frames", "--max-detections"])
+def test_size_limits_must_be_positive(session, tmp_path, capsys, flag):
+    code, _, err = run(capsys, "reconstruct", session / "capture" / "detections.csv", "--calibration",
+                       session / "truth" / "calibration.toml", "-o", tmp_path / "o.trc", "--fps", 120, flag,
+                       0)
+    assert code == 2 and flag in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_size_guard_in_the_library():
+    """`reconstruct` itself checks the limits (a Detections built in memory, no file to name)."""
+    from mocap.detections import Detections
+    from mocap.errors import MocapError
+    from mocap.reconstruct.options import ReconstructOptions
+    from mocap.reconstruct.pipeline import check_size
+
+    det = Detections(np.array([0, 0, 0, 5]), np.zeros(4, np.int64), np.zeros((4, 2)), ("cam01",))
+    check_size(det, ReconstructOptions(max_frames=6, max_detections_per_frame=3))
+    with pytest.raises(MocapError, match=r"^detections: frame index 5 makes 6 frames"):
+        check_size(det, ReconstructOptions(max_frames=5))
+    with pytest.raises(MocapError, match=r"^x.csv: frame 0 has 3 detections, more than the limit of 2"):
+        check_size(det, ReconstructOptions(max_detections_per_frame=2), "x.csv")
+
+
+def test_session_with_a_value_for_a_table(session, tmp_path, capsys):
+    """``capture = 3`` in session.toml: one line naming session.toml and its line (was AttributeError)."""
+    root = tmp_path / "take"
+    root.mkdir()
+    (root / "session.toml").write_text("capture = 3\n[session]\nfps = 120.0\n")
+    code, _, err = run(capsys, "reconstruct", root, "-o", tmp_path / "o.trc")
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert f"{root / 'session.toml'}:1: capture: expected a table [capture]" in err, err

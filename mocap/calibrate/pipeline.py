@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 
 import numpy as np
 
@@ -619,16 +618,13 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
 
 # ---------------------------------------------------------------------------------------- sessions
 def _session_table(session_dir):
-    import tomllib
+    """(root, session.toml path, its [calibration] table): the file is read and checked by
+    `mocap.pipeline.session.load_session` (one-line FormatError naming the file for bad UTF-8, bad TOML,
+    unknown tables or keys)."""
+    from mocap.pipeline.session import load_session
 
-    root = Path(session_dir)
-    path = root / "session.toml"
-    if not path.is_file():
-        raise MocapError(f"{root}: not a session (no session.toml)")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise MocapError(f"{path}: {e}") from None
+    s = load_session(session_dir)
+    root, path, doc = s.root, s.path, s.data
     cal = doc.get("calibration")
     if not isinstance(cal, dict):
         raise MocapError(f"{path}: no [calibration] table")

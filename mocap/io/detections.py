@@ -176,7 +176,8 @@ def _read_csv(path: str, data: bytes, camera_names, label_names) -> Detections:
     columns = [c.strip().lower() for c in header.split(",")]
     for c in _REQUIRED:
         if c not in columns:
-            raise FormatError(path, f"header {quote_found(raw_header)}: missing column {c!r} ({_EXPECTED})", 1)
+            raise FormatError(path, f"header {quote_found(raw_header)}: missing column {c!r} ({_EXPECTED})",
+                              1)
     for c in columns:
         if c not in _REQUIRED + _OPTIONAL or columns.count(c) > 1:
             what = "repeated" if columns.count(c) > 1 else "unknown"
