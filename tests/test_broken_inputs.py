@@ -33,7 +33,8 @@ CASES = mb.broken_cases()
 MAX_SECONDS = 10.0
 
 # Bugs found by this corpus in modules owned elsewhere (see docs/reliability.md): expected failures until
-# fixed (not strict: a fix turns them into passes without breaking the run).
+# fixed (not strict: a fix turns them into passes without breaking the run). All fixed so far: a new bug's
+# case goes here as (fmt, name): "module: what goes wrong".
 KNOWN_BUGS: dict[tuple[str, str], str] = {}
 
 

@@ -317,8 +317,8 @@ def test_huge_declared_png_is_unreadable_not_a_crash(tmp_path):
 
 def test_charuco_on_the_floor_at_a_grazing_angle():
     """A camera of the default rig sees the floor board at ~75 degrees from its normal: the default ArUco
-    parameters find no marker (they are a few px tall); the retry with `GRAZING_PARAMETERS` finds the whole
-    board, at the true corners."""
+    parameters find no marker (they are a few px tall); the floor's retry with `GRAZING_PARAMETERS` finds
+    the whole board, at the true corners."""
     from mocap.calibrate.detect import _charuco_detector, detect_board
     from mocap.synth.board_render import render_board_view, visible_corners
 
@@ -329,7 +329,8 @@ def test_charuco_on_the_floor_at_a_grazing_angle():
     uv, ok = visible_corners(CHARUCO, rig, 2, pose)
     assert ok.all()
     assert _charuco_detector(CHARUCO).detectBoard(img)[1] is None
-    ids, xy, status = detect_board(img, CHARUCO)
+    assert detect_board(img, CHARUCO)[2] == "no_board"  # the board images' setting: no retry
+    ids, xy, status = detect_board(img, CHARUCO, grazing=True)
     assert status == "ok" and len(ids) == CHARUCO.n_corners
     e = np.linalg.norm(xy - uv[ids], axis=1)
     assert np.median(e) < 0.15  # px; a few of the farthest corners are off by ~1.5 px (squares ~4 px tall)

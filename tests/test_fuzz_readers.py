@@ -29,7 +29,8 @@ VALID = mb.valid_files()
 EXAMPLES = {"bvh": 200, "trc": 200, "c3d": 200, "markerset": 200, "calibration": 150, "session": 100,
             "detections": 150, "npz": 100, "image": 60, "wand": 150, "edit_script": 150}
 # Crashes found in modules owned elsewhere, reported in docs/reliability.md: those readers still run (so a
-# fix is noticed) but the listed exception types are tolerated.
+# fix is noticed) but the listed exception types are tolerated: {reader: [(type, text in the message)]}.
+# Empty: every crash found so far is fixed.
 TOLERATED: dict[str, list[tuple[type, str]]] = {}
 
 _op = st.tuples(st.sampled_from(mb.MUTATIONS), st.integers(0, 1 << 20), st.integers(0, 255),

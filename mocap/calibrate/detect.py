@@ -106,21 +106,22 @@ def _charuco_detector(spec: BoardSpec, grazing: bool = False):
     return det
 
 
-def detect_board(image: np.ndarray, spec: BoardSpec, *, min_corners: int = 6, max_blur: float = 0.25):
+def detect_board(image: np.ndarray, spec: BoardSpec, *, min_corners: int = 6, max_blur: float = 0.25,
+                 grazing: bool = False):
     """Find the board's inner corners in a grey uint8 image: ``(ids, xy, status)``, status "ok" or a
     reason of `SKIP_REASONS` (ids and xy None then). Checkerboards: ``findChessboardCornersSB`` (sub-pixel
     by design), else ``findChessboardCorners`` + ``cornerSubPix``; ChArUco: ``CharucoDetector`` with tight
     corner refinement. ``max_blur``: the largest mean edge width (``estimateChessboardSharpness``)
-    accepted for checkerboards, as a fraction of the median corner spacing (0: no check). A ChArUco
-    board found only in part is looked for again with `GRAZING_PARAMETERS` (foreshortened markers), and
-    the detection with more corners kept."""
+    accepted for checkerboards, as a fraction of the median corner spacing (0: no check). ``grazing`` (the
+    board on the floor): a ChArUco board found only in part is looked for again with `GRAZING_PARAMETERS`
+    (foreshortened markers), and the detection with more corners kept."""
     import cv2
 
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     if spec.kind == "charuco":
         xy, ids, _, _ = _charuco_detector(spec).detectBoard(image)
-        if ids is None or len(ids) < spec.n_corners:
+        if grazing and (ids is None or len(ids) < spec.n_corners):
             xy2, ids2, _, _ = _charuco_detector(spec, grazing=True).detectBoard(image)
             if ids2 is not None and len(ids2) > (0 if ids is None else len(ids)):
                 xy, ids = xy2, ids2
@@ -181,7 +182,7 @@ def _median_spacing(xy: np.ndarray, pattern) -> float:
 
 # ---------------------------------------------------------------------------------------- the tasks
 def _image_task(args):
-    path, spec, min_corners, max_blur = args
+    path, spec, min_corners, max_blur, grazing = args
     import cv2
 
     cv2.setNumThreads(1)
@@ -191,13 +192,13 @@ def _image_task(args):
         img = None
     if img is None:
         return str(path), None, None, None, "unreadable"
-    ids, xy, status = detect_board(img, spec, min_corners=min_corners, max_blur=max_blur)
+    ids, xy, status = detect_board(img, spec, min_corners=min_corners, max_blur=max_blur, grazing=grazing)
     return str(path), (img.shape[1], img.shape[0]), ids, xy, status
 
 
 def _video_task(args):
     """All sampled frames of one video: [(name, size, ids, xy, status)]."""
-    path, spec, min_corners, max_blur, max_frames = args
+    path, spec, min_corners, max_blur, max_frames, grazing = args
     import cv2
 
     cv2.setNumThreads(1)
@@ -218,7 +219,8 @@ def _video_task(args):
                 out.append((name, None, None, None, "unreadable"))
             else:
                 g = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-                ids, xy, status = detect_board(g, spec, min_corners=min_corners, max_blur=max_blur)
+                ids, xy, status = detect_board(g, spec, min_corners=min_corners, max_blur=max_blur,
+                                               grazing=grazing)
                 out.append((name, (g.shape[1], g.shape[0]), ids, xy, status))
         i += 1
     cap.release()
@@ -256,10 +258,11 @@ def _pool_map(fn, tasks, workers: int, progress: bool, desc: str):
 
 def detect_all(images_dir, spec: BoardSpec, *, cameras=None, workers: int | None = None,
                progress: bool = False, min_corners: int = 6, max_blur: float = 0.25,
-               video_frames: int = 200) -> dict[str, CameraViews]:
+               video_frames: int = 200, grazing: bool = False) -> dict[str, CameraViews]:
     """Detect the board in every camera's images (or video) under ``images_dir``: ``{camera: CameraViews}``
     in camera-name order (or the order of ``cameras``, which then must all be present). Unreadable images
-    and images of another size than the camera's first are skipped and counted."""
+    and images of another size than the camera's first are skipped and counted. ``grazing``: images of
+    the board on the floor, seen at steep angles (`detect_board`)."""
     inputs = find_inputs(images_dir)
     if cameras is not None:
         missing = [c for c in cameras if c not in inputs]
@@ -273,12 +276,12 @@ def detect_all(images_dir, spec: BoardSpec, *, cameras=None, workers: int | None
     video_tasks = [(c, paths[0]) for c, (kind, paths) in inputs.items() if kind == "video"]
     records: list[tuple[str, str, tuple | None, np.ndarray | None, np.ndarray | None, str]] = []
     if image_tasks:
-        res = _pool_map(_image_task, [(p, spec, min_corners, max_blur) for _, p in image_tasks],
+        res = _pool_map(_image_task, [(p, spec, min_corners, max_blur, grazing) for _, p in image_tasks],
                         workers, progress, "detecting board")
         for (c, p), (_, size, ids, xy, status) in zip(image_tasks, res, strict=True):
             records.append((c, Path(p).stem, size, ids, xy, status))
     if video_tasks:
-        res = _pool_map(_video_task, [(p, spec, min_corners, max_blur, video_frames)
+        res = _pool_map(_video_task, [(p, spec, min_corners, max_blur, video_frames, grazing)
                                       for _, p in video_tasks], workers, progress, "detecting (videos)")
         for (c, p), (_, frames) in zip(video_tasks, res, strict=True):
             if frames is None:

@@ -212,7 +212,8 @@ def calibrate(images_dir, board, *, floor_dir=None, wand=None, wand_spacing=None
         names = list(_read_intrinsics(intrinsics, []).names)
     floor_det = None
     if floor_dir is not None:
-        floor_det = detect_all(floor_dir, spec, workers=1, min_corners=opt.min_corners, max_blur=0)
+        floor_det = detect_all(floor_dir, spec, workers=1, min_corners=opt.min_corners, max_blur=0,
+                               grazing=True)
     timings["detection"] = time.perf_counter() - t0
     return calibrate_views(det, spec, names=names, floor=floor_det, wand=wand, wand_spacing=wand_spacing,
                            intrinsics=intrinsics, intrinsics_only=intrinsics_only, options=opt,

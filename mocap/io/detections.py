@@ -240,8 +240,13 @@ def _npz_member(path: str, zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.nda
         if need > bound:
             raise FormatError(path, f"array {key!r}: the header declares shape {shape} of {dtype} ({need} "
                               f"bytes), the member holds at most {bound} bytes")
-        arr = np.empty(math.prod(shape), dtype)
-        got = f.readinto(memoryview(arr.view(np.uint8))) if need else 0
+        if info.compress_type in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+            arr = np.empty(math.prod(shape), dtype)  # bounded by the compressed size above
+            got = f.readinto(memoryview(arr.view(np.uint8))) if need else 0
+        else:  # bzip2 / lzma: no useful ratio bound, so read what the stream really holds first
+            raw = f.read(need)
+            got = len(raw)
+            arr = np.frombuffer(bytearray(raw), dtype, count=math.prod(shape)) if got >= need else None
         if got < need:
             raise FormatError(path, f"array {key!r}: truncated ({got} of {need} bytes)")
         return arr.reshape(shape[::-1]).transpose() if fortran else arr.reshape(shape)
