@@ -279,21 +279,36 @@ def test_existing_output_kept(corpus, tmp_path, capsys):
 # ---------------------------------------------------------------------------- lying headers: memory
 
 
-_RSS_SCRIPT = r"""
-import resource, sys, time
+# Peak RSS of this process image: VmHWM of /proc/self/status (kB), not getrusage's ru_maxrss, which Linux
+# carries over an exec from the (v)forked parent: under a long pytest run it reads the parent's peak.
+_PEAK_KB = r"""
+def _peak_kb():
+    import resource
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+"""
+
+_RSS_SCRIPT = _PEAK_KB + r"""
+import sys, time
 sys.argv = ["mocap"] + sys.argv[1:]
 from cli.main import main
 t = time.perf_counter()
 rc = main(sys.argv[1:])
 dt = time.perf_counter() - t
-print(f"RESULT {rc} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss} {dt}", file=sys.stderr)
+print(f"RESULT {rc} {_peak_kb()} {dt}", file=sys.stderr)
 """
 
-_BASE_SCRIPT = r"""
-import resource, sys
+_BASE_SCRIPT = _PEAK_KB + r"""
+import sys
 from cli.main import build_parser
 import mocap.io.bvh, mocap.io.trc, mocap.io.c3d, mocap.io.markers_file
-print(f"RESULT 0 {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss} 0", file=sys.stderr)
+print(f"RESULT 0 {_peak_kb()} 0", file=sys.stderr)
 """
 
 
