@@ -139,11 +139,10 @@ def test_bundled_sample_session_few_board_views():
 
 @pytest.mark.slow
 def test_default_session_accuracy(tmp_path):
-    """The issue's setting: `mocap synth` defaults (8 cameras, 2048x1088, 60 board poses, 20 s wand, floor).
-    Bounds are what the method reaches (docs/calibration.md, "Measured accuracy"); the issue's bars for the
-    principal point (1 px), centres (1 mm) and orientations (0.02 deg) are not met: the same errors come
-    from ideal Gaussian detections on the same geometry (the board and wand cover the central third of the
-    images), so they are the data's estimation variance."""
+    """The issue's setting: `mocap synth` defaults (8 cameras, 2048x1088, board wave and close views, wand,
+    floor), a 1 s capture: every bar is met here (fx 0.008 %, principal point 0.31 px, centres 0.65 mm and
+    orientations 0.0097 deg raw); on the 10 s sessions of seeds 0 and 1 the raw centres are 1.9-2.3 mm, the
+    floor frame's tilt (docs/calibration.md, "Measured accuracy")."""
     from mocap.calibrate import calibrate_session
     from mocap.calibrate.extrinsics import rotation_angle
     from mocap.synth.session import SynthOptions, make_session
@@ -154,6 +153,6 @@ def test_default_session_accuracy(tmp_path):
     rig = r.rig
     assert np.abs(rig.K[:, 0, 0] / truth.K[:, 0, 0] - 1).max() < 1e-3  # the bar: 0.1 %
     assert r.report["wand_rms_px"] < 1.2 * np.sqrt(2) * 0.2  # the bar: 1.2 x the injected noise
-    assert np.linalg.norm(rig.K[:, :2, 2] - truth.K[:, :2, 2], axis=1).max() < 4.0
-    assert np.linalg.norm(rig.centers - truth.centers, axis=1).max() < 0.004
-    assert np.degrees(rotation_angle(rig.R, truth.R)).max() < 0.15
+    assert np.linalg.norm(rig.K[:, :2, 2] - truth.K[:, :2, 2], axis=1).max() < 1.0  # the bar (0.31 px)
+    assert np.linalg.norm(rig.centers - truth.centers, axis=1).max() < 0.0015  # raw, 0.65 mm here
+    assert np.degrees(rotation_angle(rig.R, truth.R)).max() < 0.02  # the bar (0.0097 deg)
