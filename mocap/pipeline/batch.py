@@ -11,6 +11,7 @@ session is in; otherwise one line per stage and per finished session.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import threading
 import time
@@ -173,7 +174,9 @@ def _local(sessions, workers, kw, display) -> dict:
     results = {}
     # a fresh process per session: a stage that forks (calibration's detection) must not fork a process
     # whose OpenCV or BLAS threads ran an earlier session (a lock held at fork time never comes free)
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(sessions)), mp_context=ctx, max_tasks_per_child=1)
+    n_proc = min(workers, len(sessions))
+    saved_env = _share_cores(n_proc)
+    pool = ProcessPoolExecutor(max_workers=n_proc, mp_context=ctx, max_tasks_per_child=1)
     try:
         futures = {pool.submit(run_one, s, queue=queue, **kw): s for s in sessions}
         for fut in as_completed(futures):
@@ -194,7 +197,29 @@ def _local(sessions, workers, kw, display) -> dict:
         queue.put(None)
         listener.join(timeout=5)
         manager.shutdown()
+        os.environ.clear()
+        os.environ.update(saved_env)
     return results
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")
+
+
+def _share_cores(n_proc: int) -> dict:
+    """Give each of ``n_proc`` worker processes its share of the cores (the environment they are spawned
+    with): numpy's BLAS, OpenCV and XLA otherwise each start a thread per core in every worker, and the
+    oversubscribed workers slow each other down. Variables the user set are kept. Returns the old
+    environment, to restore."""
+    saved = dict(os.environ)
+    if n_proc <= 1:
+        return saved
+    share = max(1, (os.cpu_count() or 1) // n_proc)
+    for var in _THREAD_VARS:
+        os.environ.setdefault(var, str(share))
+    if share == 1 and "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+        flags = " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + flags).strip()
+    return saved
 
 
 def _dask(sessions, address, kw, display) -> dict:
