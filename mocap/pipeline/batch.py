@@ -217,7 +217,7 @@ def _share_cores(n_proc: int) -> dict:
     for var in _THREAD_VARS:
         os.environ.setdefault(var, str(share))
     if share == 1 and "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-        flags = " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+        flags = " --xla_cpu_multi_thread_eigen=false"
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + flags).strip()
     return saved
 
