@@ -82,15 +82,13 @@ def angles_table(motion, units: str, up: str) -> tuple[list[str], object]:
     (positions in ``units``, rotations in degrees, continuous)."""
     import numpy as np
 
-    from mocap.io.bvh import _motion_to_channels
-    from mocap.motion import change_units, change_up
+    from mocap.io.bvh import channel_values
 
-    m = change_up(change_units(motion, units), up)
-    sk = m.skeleton
-    values = _motion_to_channels(m, sk.channels)
-    cols = ["frame", "time_s"] + [f"{sk.names[j]}.{c}" for j in range(sk.n_joints) for c in sk.channels[j]]
-    f = np.arange(m.n_frames)
-    return cols, np.column_stack([f + 1, f * m.frame_time, values])
+    channels, values = channel_values(motion, units=units, up=up)
+    names = motion.skeleton.names
+    cols = ["frame", "time_s"] + [f"{names[j]}.{c}" for j in range(len(channels)) for c in channels[j]]
+    f = np.arange(motion.n_frames)
+    return cols, np.column_stack([f + 1, f * motion.frame_time, values])
 
 
 def run_solve(args) -> int:

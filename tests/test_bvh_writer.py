@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from test_bvh_grammar import CANONICAL
 
 from mocap.errors import MocapError
-from mocap.io.bvh import format_bvh, parse_bvh, write_bvh
+from mocap.io.bvh import channel_values, format_bvh, parse_bvh, write_bvh
 from mocap.motion import Motion
 from mocap.rotations import quat_from_axis_angle, quat_from_euler
 from mocap.skeleton import Skeleton
@@ -50,6 +50,23 @@ def test_gimbal_lock_gives_finite_consistent_angles():
     back = parse_bvh(format_bvh(m, units="m", up="z", precision=9), units="m", up="z")
     d = np.abs(np.sum(back.rotations * m.rotations, -1))
     assert np.all(d > 1 - 1e-12)
+
+
+@pytest.mark.parametrize("order, units, up", [(None, "cm", "y"), ("YZX", "m", "z"), ("XZY", "mm", "y")])
+def test_channel_values_are_the_motion_section(order, units, up):
+    """`channel_values`: the file's channels and numbers, joints in index order (the file: depth first)."""
+    m = parse_bvh(CANONICAL)
+    channels, values = channel_values(m, order=order, units=units, up=up)
+    text = format_bvh(m, order=order, units=units, up=up, precision=9)
+    assert channels == parse_bvh(text, units=units, up=up).skeleton.channels
+    file_names, *_, file_values = reference_read(text.decode())
+    start = np.concatenate([[0], np.cumsum([len(c) for c in channels])])
+    dfs = [m.skeleton.names.index(n) for n in file_names]
+    cols = np.concatenate([np.arange(start[j], start[j + 1]) for j in dfs])
+    assert values.shape == (m.n_frames, start[-1])
+    np.testing.assert_allclose(values[:, cols], file_values, atol=1e-9, rtol=0)
+    _, spin = channel_values(_spin_motion(), units="m", up="z")
+    assert spin[-1, 3] == pytest.approx(720.0, abs=1e-6)  # continuous, as written
 
 
 @pytest.mark.parametrize("order", ["XYZ", "YZX", "ZYX", "XZY"])

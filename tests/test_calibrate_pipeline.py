@@ -196,7 +196,8 @@ def test_checkerboard_reversed_corner_order(scene):
 def test_wand_alone_with_nominal_intrinsics(tmp_path, noise, capsys):
     from mocap.cameras import CameraRig
     from mocap.io.calibration_toml import write_calibration
-    from mocap.synth.calibration_data import wand_detections, wand_wave, write_wand_csv
+    from mocap.io.wand_csv import write_wand_csv
+    from mocap.synth.calibration_data import wand_detections, wand_wave
 
     vmin, vmax = np.array([-1.5, -1.5, 0.0]), np.array([1.5, 1.5, 1.8])
     rig = make_rig(vmin, vmax, n_cameras=4, resolution=(1280, 720), seed=5)

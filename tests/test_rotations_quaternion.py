@@ -111,7 +111,7 @@ def test_public_api_exported():
 
 
 def test_modules_import_only_numpy_at_top_level():
-    allowed = {"numpy", "sys", "math", "__future__"}
+    allowed = {"numpy", "sys", "math", "__future__", "typing"}  # typing: loaded by numpy anyway (NamedTuple)
     for path in (ROOT / "mocap" / "rotations").glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in tree.body:

@@ -1,5 +1,5 @@
 """Calibration data: board wave poses, the floor pose, calibration images on disk, the wand wave and its
-2D detections and CSV."""
+2D detections (their CSV: test_wand_csv.py)."""
 
 from __future__ import annotations
 
@@ -17,13 +17,10 @@ from mocap.synth.calibration_data import (
     board_wave_poses,
     calibration_board_poses,
     floor_pose,
-    format_wand_csv,
-    read_wand_csv,
     render_calibration_images,
     wand_detections,
     wand_volume,
     wand_wave,
-    write_wand_csv,
 )
 
 LO, HI = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.0])
@@ -225,33 +222,3 @@ def test_wand_detections():
     rig2 = CameraRig(("out",), [(640, 360)], [rig.K[0]], [rig.dist[0]], [away[0]], [away[1]])
     behind = w + np.array([0.0, -30.0, 0.0])
     assert len(wand_detections(rig2, behind)) == 0
-
-
-def test_wand_csv(tmp_path):
-    rig = ring_rig(3)
-    w = wand_wave(LO, HI, 2.0, 50.0, seed=4)
-    det = wand_detections(rig, w, seed=4)
-    path = write_wand_csv(tmp_path / "wand.csv", det, rig.names)
-    text = path.read_text()
-    lines = text.splitlines()
-    assert lines[0] == "frame,camera,x,y,marker"
-    f, cam, x, y, m = lines[1].split(",")
-    assert cam in rig.names and len(x.split(".")[1]) == 4 and m in "012"
-    back = read_wand_csv(path, rig.names)
-    assert np.array_equal(back.frame, det.frame) and np.array_equal(back.camera, det.camera)
-    assert np.array_equal(back.marker, det.marker)
-    assert np.abs(back.xy - det.xy).max() <= 5e-5
-    plain = format_wand_csv(det, rig.names, marker=False).decode().splitlines()
-    assert plain[0] == "frame,camera,x,y" and len(plain) == len(lines)
-    assert read_wand_csv_text(tmp_path, plain, rig.names).marker.tolist() == [-1] * len(det)
-    again = write_wand_csv(tmp_path / "again.csv", wand_detections(rig, wand_wave(LO, HI, 2.0, 50.0, seed=4),
-                                                                   seed=4), rig.names)
-    assert again.read_bytes() == path.read_bytes()  # deterministic
-    with pytest.raises(ValueError, match="unknown camera"):
-        read_wand_csv(path, rig.names[:1])
-
-
-def read_wand_csv_text(tmp_path, lines, names):
-    p = tmp_path / "plain.csv"
-    p.write_text("\n".join(lines) + "\n")
-    return read_wand_csv(p, names)

@@ -36,7 +36,7 @@ def test_layout_and_every_file_reads_back(session):
     from mocap.io.detections import read_detections
     from mocap.io.markerset_toml import read_markerset
     from mocap.io.trc import read_trc
-    from mocap.synth.calibration_data import read_wand_csv
+    from mocap.io.wand_csv import read_wand_csv
 
     meta = tomllib.loads((session / "session.toml").read_text())
     assert meta["session"]["name"] == "take"

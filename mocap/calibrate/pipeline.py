@@ -36,6 +36,7 @@ class CalibrateOptions:
     noise_weighting: bool = True  # re-solve with residuals / their noise level per camera x kind
     robust_scale_sigma: float = 3.0  # where the robust loss bends in the weighted adjustment (sigmas)
     max_iterations: int = 100  # bundle adjustment function evaluations
+    floor_in_adjustment: bool = False  # True: the floor board's corners also adjust the cameras
     k3_reach: float = 0.6  # fit k3 only for cameras whose points reach this fraction of the image radius
     wand_stride: int = 1  # use every n-th wand frame
     workers: int | None = None  # detection processes (default: the CPU count, at most 8)
@@ -136,13 +137,53 @@ def _reach(K, sizes, board_obs, wand_obs) -> np.ndarray:
     return reach
 
 
-def _world_from_floor(T_floor_rig, spec):
-    """4x4 world -> rig transform from the floor board's board -> rig pose."""
-    from mocap.calibrate.extrinsics import inv, rt_to_T
-    from mocap.synth.calibration_data import floor_pose
+def _is_floor(view: str) -> bool:
+    return view.startswith(FLOOR_VIEW)
 
-    F = rt_to_T(*floor_pose(spec))  # board -> world
-    return T_floor_rig @ inv(F)
+
+def _world_from_floors(T_floors, spec, *, same_mm: float = 20.0, same_deg: float = 2.0):
+    """(4x4 world -> rig transform, info dict) from the adjusted board -> rig poses of the floor board's
+    placements (a list of 4x4, the reference first: the placement of the first image stem).
+
+    The floor plane (world Z = 0, Z up out of the printed face) is the least-squares plane through the inner
+    corners of every placement, each placement weighted alike: spread over the floor they fix its tilt
+    over metres instead of one board's width. The origin (the reference's corner 0) and X (along its first
+    row of corners) come from the reference placement, averaged over every placement within ``same_mm``
+    and ``same_deg`` of it (frames of the board lying still), projected onto the plane. One placement:
+    exactly that board's frame (`mocap.synth.calibration_data.floor_pose`)."""
+    from mocap.calibrate.extrinsics import rotation_angle
+
+    P = spec.object_points()
+    T0 = T_floors[0]
+    pts = np.stack([P @ T[:3, :3].T + T[:3, 3] for T in T_floors])  # (n, corners, 3) rig frame
+    corner0 = pts[:, 0]
+    same = [k for k, T in enumerate(T_floors)
+            if np.linalg.norm(corner0[k] - corner0[0]) * 1000 <= same_mm
+            and np.degrees(rotation_angle(T[:3, :3], T0[:3, :3])) <= same_deg]
+    up = -np.mean([T_floors[k][:3, 2] for k in same], axis=0)  # the printed face looks along -z_board
+    centre = pts.reshape(-1, 3).mean(axis=0)
+    if len(T_floors) - len(same) > 0:
+        _, _, Vt = np.linalg.svd((pts - centre).reshape(-1, 3), full_matrices=False)
+        z = Vt[2]
+    else:
+        z = up
+    z = z / np.linalg.norm(z) * (1.0 if z @ up >= 0 else -1.0)
+    height = (pts - centre) @ z
+    origin = corner0[same].mean(axis=0)
+    origin = origin - ((origin - centre) @ z) * z
+    x = np.mean([T_floors[k][:3, 0] for k in same], axis=0)
+    x = x - (x @ z) * z
+    x /= np.linalg.norm(x)
+    W = np.eye(4)
+    W[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    W[:3, 3] = origin
+    spread = float(np.ptp(pts.reshape(-1, 3) @ x)), float(np.ptp(pts.reshape(-1, 3) @ np.cross(z, x)))
+    tilt = [float(np.degrees(np.arccos(np.clip(abs(-T[:3, 2] @ z), 0.0, 1.0)))) for T in T_floors]
+    return W, {"placements": len(T_floors), "reference_frames": len(same),
+               "plane_rms_mm": float(1000 * np.sqrt(np.mean(height ** 2))),
+               "plane_max_mm": float(1000 * np.abs(height).max()),
+               "spread_m": [round(spread[0], 3), round(spread[1], 3)],
+               "tilt_deg": [round(t, 4) for t in tilt]}
 
 
 def _world_without_floor(T_cam, points_rig):
@@ -222,7 +263,7 @@ def calibrate(images_dir, board, *, floor_dir=None, wand=None, wand_spacing=None
 
 def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, wand=None, wand_spacing=None,
                     intrinsics=None, intrinsics_only: bool = False, options: CalibrateOptions | None = None,
-                    _timings=None, _t0=None) -> CalibrationResult:
+                    floor_board=None, _timings=None, _t0=None) -> CalibrationResult:
     """`calibrate` from board detections already made: ``det`` and ``floor`` map camera names to
     `mocap.calibrate.detect.CameraViews` (``floor``: the board lying on the floor); ``names``: the camera
     order (default: det's). ``wand`` may also be a (frame, camera index, xy) tuple of arrays."""
@@ -254,6 +295,8 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     # ---- intrinsics
     t = time.perf_counter()
     P = spec.object_points() if spec is not None else None
+    floor_spec = _parse_board(floor_board) if floor_board is not None else spec
+    P_floor = floor_spec.object_points() if floor_spec is not None else None
     sizes = np.zeros((C, 2), np.int64)
     K = np.zeros((C, 3, 3))
     dist = np.zeros((C, 5))
@@ -356,6 +399,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     # ---- board poses per camera view (intrinsics known)
     t = time.perf_counter()
     syms = board_symmetries(spec) if spec is not None else None
+    syms_floor = board_symmetries(floor_spec) if floor_spec is not None else None
     view_T, quality, obs = {}, {}, {}
     for i, n in enumerate(names):
         cv = det.get(n)
@@ -419,48 +463,51 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
                              + " | ".join(", ".join(names[i] for i in g) for g in groups)
                              + " (wave the board where cameras of different groups see it at once, or add "
                                "a wand)")
-    # ---- floor board
-    floor_info = None
+    # ---- floor board: every floor image (stem) is a placement, one more board pose in the adjustment
+    floor_cams: dict[str, int] = {}  # pose name -> cameras that found it
+    floor_best: dict[str, int] = {}  # pose name -> the camera that found most of its corners
     if floor is not None:
-        fdet = floor
-        best = None
+        best: dict = {}
         for i, n in enumerate(names):
-            cv = fdet.get(n)
-            if cv is None or not cv.views:
+            cv = floor.get(n)
+            if cv is None:
                 continue
-            v = max(cv.views, key=lambda x: len(x.ids))
-            r, tv, e = view_pose(P[v.ids], v.xy, K[i], dist[i])
-            if r is None:
-                continue
-            obs[(i, FLOOR_VIEW)] = v
-            view_T[(i, FLOOR_VIEW)] = rt_to_T(r, tv)
-            T_pred = inv(T_cam[i]) @ view_T[(i, FLOOR_VIEW)]
-            if best is None or len(v.ids) > best[0]:
-                best = (len(v.ids), T_pred)
-        if best is not None:
-            T_board[FLOOR_VIEW] = best[1]
+            for v in cv.views:
+                r, tv, e = view_pose(P_floor[v.ids], v.xy, K[i], dist[i])
+                if r is None:
+                    continue
+                key = FLOOR_VIEW + v.name
+                obs[(i, key)] = v
+                view_T[(i, key)] = rt_to_T(r, tv)
+                if key not in best or len(v.ids) > best[key][0]:
+                    best[key] = (len(v.ids), inv(T_cam[i]) @ view_T[(i, key)], i)
+        for key, (_, T_best, c_best) in best.items():
+            floor_best[key] = c_best
+            T_board[key] = T_best
             for (c, v) in list(view_T):
-                if v == FLOOR_VIEW:  # checkerboard symmetry: agree with the best camera
-                    pred = T_cam[c] @ best[1]
-                    ang = [rotation_angle(pred[:3, :3], (view_T[(c, v)] @ inv(S))[:3, :3]) for S, _ in syms]
+                if v == key:  # checkerboard symmetry: agree with the best camera
+                    pred = T_cam[c] @ T_best
+                    ang = [rotation_angle(pred[:3, :3], (view_T[(c, v)] @ inv(S))[:3, :3])
+                           for S, _ in syms_floor]
                     sym[(c, v)] = int(np.argmin(ang))
-            floor_info = sum(1 for (c, v) in view_T if v == FLOOR_VIEW)
+            floor_cams[key] = sum(1 for (c, v) in view_T if v == key)
     timings["initialisation"] = time.perf_counter() - t
 
     # ---- bundle adjustment
     t = time.perf_counter()
-    pose_names = sorted(T_board, key=lambda v: (v == FLOOR_VIEW, v))
+    pose_names = sorted(T_board, key=lambda v: (_is_floor(v), v))
     pose_index = {v: k for k, v in enumerate(pose_names)}
     poses = np.array([np.concatenate(T_to_rt(T_board[v])) for v in pose_names]).reshape(-1, 6)
     bc, bp, bo, bx, bk = [], [], [], [], []
     for (c, v), o in obs.items():
         if v not in pose_index or (c, v) not in sym:
             continue
-        ids = syms[sym[(c, v)]][1][o.ids]
-        bk.append(np.full(len(ids), int(v == FLOOR_VIEW)))
+        on_floor = _is_floor(v)
+        ids = (syms_floor if on_floor else syms)[sym[(c, v)]][1][o.ids]
+        bk.append(np.full(len(ids), int(on_floor)))
         bc.append(np.full(len(ids), c))
         bp.append(np.full(len(ids), pose_index[v]))
-        bo.append(P[ids])
+        bo.append((P_floor if on_floor else P)[ids])
         bx.append(o.xy)
     board_obs = BoardObs(np.concatenate(bc), np.concatenate(bp), np.concatenate(bo),
                          np.concatenate(bx)) if bc else None
@@ -505,6 +552,20 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         wc0, wd0 = cen, d
     # k3 only where the points reach far enough out (`_reach`): it is then held at its start
     k3_held, reach = [], _reach(K, sizes, board_obs, wand_obs)
+    kinds = kinds_all = np.concatenate(bk) if bk else np.zeros(0, np.int64)
+    board_all = board_obs
+    n_main = sum(1 for v in pose_names if not _is_floor(v))
+    floor_obs = None
+    if board_obs is not None and kinds.any() and not opt.floor_in_adjustment:
+        # the floor board only sets the world frame: its corners, seen at 70-80 degrees from its normal
+        # and biased by up to 1.5 px at its far end, are left out of the cameras' adjustment and its
+        # placements fitted afterwards with the cameras held
+        m, f = kinds == 0, kinds == 1
+        floor_obs = BoardObs(board_obs.cam[f], board_obs.pose[f] - n_main, board_obs.obj[f], board_obs.xy[f])
+        board_obs = BoardObs(board_obs.cam[m], board_obs.pose[m], board_obs.obj[m],
+                             board_obs.xy[m]) if m.any() else None
+        poses = poses[:n_main]
+        kinds = kinds[m]
     if refine:
         for i in np.flatnonzero(free[:, 14] & (reach < opt.k3_reach)):
             free[i, 14] = False
@@ -524,7 +585,6 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
         # (board, floor, wand) from the first pass's residuals; per view would be too noisy to help.
         from mocap.calibrate.bundle import noise_sigmas
 
-        kinds = np.concatenate(bk) if bk else np.zeros(0, np.int64)
         gb = board_obs.cam * 3 + kinds if board_obs is not None else np.zeros(0, np.int64)
         gw = wand_obs.cam * 3 + 2 if wand_obs is not None else np.zeros(0, np.int64)
         n_b = len(gb)
@@ -549,14 +609,49 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
                                                      0.002 * len(sol[4]["wand_residuals"])):
             sol, refined = sol2, True
     cams_f, poses_f, wc_f, wd_f, info = sol
+    br = info["board_residuals"]
+    if floor_obs is not None:
+        # the floor placements with the cameras held: each from its best camera's view, then adjusted
+        # (robust loss; weighted by each camera's floor noise level, estimated as for the others)
+        T_fin = [rt_to_T(cams_f[i, :3], cams_f[i, 3:6]) for i in range(C)]
+        fposes = np.array([np.concatenate(T_to_rt(inv(T_fin[floor_best[v]]) @ view_T[(floor_best[v], v)]))
+                           for v in pose_names[n_main:]])
+        held = np.zeros_like(free)
+        kwf = {"loss": opt.robust_loss, "f_scale": opt.robust_scale_px, "max_nfev": opt.max_iterations}
+        none3 = np.zeros((0, 3))
+        fsol = bundle_adjust(BAProblem(cams_f, held, fposes, floor_obs, none3, none3, None), **kwf)
+        if opt.noise_weighting:
+            from mocap.calibrate.bundle import noise_sigmas
+
+            fsig, flev = noise_sigmas(fsol[4]["board_residuals"], floor_obs.cam * 3 + 1,
+                                      np.ones(len(floor_obs.cam), np.int64))
+            noise[2].update(flev)
+            fsol = bundle_adjust(BAProblem(cams_f, held, fsol[1], floor_obs, none3, none3, None),
+                                 **{**kwf, "f_scale": opt.robust_scale_sigma, "sigma_board": fsig})
+        seconds += fsol[4]["seconds"]
+        poses_f = np.concatenate([poses_f, fsol[1]])
+        br = np.zeros((len(board_all.cam), 2))
+        br[kinds_all == 0] = info["board_residuals"]
+        br[kinds_all == 1] = fsol[4]["board_residuals"]
+        board_obs = board_all
     timings["bundle adjustment"] = seconds
 
     # ---- world frame
     T_cam_f = [rt_to_T(cams_f[i, :3], cams_f[i, 3:6]) for i in range(C)]
-    if FLOOR_VIEW in pose_index:
-        T_fl = rt_to_T(poses_f[pose_index[FLOOR_VIEW], :3], poses_f[pose_index[FLOOR_VIEW], 3:])
-        W = _world_from_floor(T_fl, spec)
-        world = f"floor board ({floor_info} cameras): origin at its corner 0, X along its first row, Z up"
+    floor_names = [v for v in pose_names if _is_floor(v)]
+    floor_report = None
+    if floor_names:
+        T_fl = [rt_to_T(poses_f[pose_index[v], :3], poses_f[pose_index[v], 3:]) for v in floor_names]
+        W, floor_report = _world_from_floors(T_fl, floor_spec)
+        floor_report["images"] = {v[len(FLOOR_VIEW):]: floor_cams[v] for v in floor_names}
+        ref = floor_names[0][len(FLOOR_VIEW):]
+        if len(floor_names) == 1:
+            world = (f"floor board ({floor_cams[floor_names[0]]} cameras): origin at its corner 0, X along "
+                     "its first row, Z up")
+        else:
+            world = (f"floor board, {len(floor_names)} images: origin at corner 0 of {ref!r}, X along its "
+                     f"first row, Z up from the plane through all of them "
+                     f"({floor_report['plane_rms_mm']:.2f} mm RMS)")
     else:
         pts = []
         if board_obs is not None:
@@ -582,7 +677,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     rig = CameraRig(tuple(names), sizes, Kf, cams_f[:, 10:15], rvec, tvec)
 
     # ---- report
-    br, wr = info["board_residuals"], info["wand_residuals"]
+    wr = info["wand_residuals"]
     all_r = np.concatenate([br, wr]) if len(wr) else br
     err = _rms(all_r)
     for i in range(C):
@@ -604,10 +699,10 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     report = {
         "cameras": report_cams, "error_px": err,
         "board_rms_px": _rms(br) if len(br) else None, "wand_rms_px": _rms(wr) if len(wr) else None,
-        "board_views": len([v for v in pose_names if v != FLOOR_VIEW]),
+        "board_views": len([v for v in pose_names if not _is_floor(v)]),
         "wand_frames": int(len(wand_frames)), "wand_ends_flipped": int(n_flipped),
         "initialised_from": init_by, "root_camera": names[root], "world_frame": world,
-        "floor": FLOOR_VIEW in pose_index, "intrinsics_refined": refined,
+        "floor": bool(floor_names), "floor_board": floor_report, "intrinsics_refined": refined,
         "coarse_intrinsics": coarse, "k3_held": k3_held,
         "bundle_adjustment": {k: info[k] for k in ("iterations", "evaluations", "cost", "status",
                                                    "parameters", "residuals")},

@@ -19,7 +19,7 @@ __all__ = ["read_wand", "label_wand", "undistort", "triangulate", "init_from_wan
 
 def read_wand(path, camera_names):
     """(frame (N,), cam (N,), xy (N, 2)) of a wand CSV (``frame,camera,x,y[,marker]``; markers ignored)."""
-    from mocap.synth.calibration_data import read_wand_csv
+    from mocap.io.wand_csv import read_wand_csv
 
     try:
         w = read_wand_csv(path, camera_names)

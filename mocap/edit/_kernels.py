@@ -1,9 +1,12 @@
 """Fast numpy kernels for the editing hot paths (the filters) on long takes.
 
 The same quaternion maths as ``mocap.rotations`` (which the tests compare them with), laid out for speed:
-arrays are component-major, ``(4, n)`` quaternions (w, x, y, z) and ``(3, n)`` rotation vectors with each
-component contiguous, processed in cache-sized pieces with preallocated buffers, so a 100,000-frame,
-60-joint take is a few hundred milliseconds of work instead of seconds. Frames run along the last axis.
+arrays are component-major, ``(4, ..., n)`` quaternions (w, x, y, z) and ``(3, ..., n)`` rotation vectors
+(any middle axes, e.g. joints; each component's rows contiguous along the last axis, possibly strided
+views such as ``(J, 4, F).transpose(1, 0, 2)``), processed in cache-sized pieces of the last axis with
+preallocated buffers, so a 100,000-frame, 60-joint take is a few hundred milliseconds of work instead of
+seconds. Frames run along the last axis; ``transpose`` moves frames between the first and the last axis in
+cache-sized blocks.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ __all__ = [
     "joint_chunks",
     "parallel_map",
     "to_component_major",
+    "transpose",
     "frames_last",
     "frames_first",
     "continuous",
@@ -27,6 +31,7 @@ __all__ = [
 
 _PIECE = 32768  # samples per piece of the elementwise kernels (a few hundred kB per array: in cache)
 _CHUNK = 1 << 19  # samples (frames x joints) per joint chunk
+_BLOCK = 512  # frames per block of a transpose: the block's source rows and destination runs stay in cache
 _WORKERS = min(2, os.cpu_count() or 1)
 
 
@@ -57,6 +62,22 @@ def to_component_major(rot: np.ndarray, joints) -> np.ndarray:
     return out
 
 
+def transpose(src: np.ndarray, dst: np.ndarray | None = None, block: int = _BLOCK) -> np.ndarray:
+    """``dst[...] = src.T`` for 2-D arrays (either way round: frames first to frames last or back), in blocks
+    of ``block`` along the longer axis (several times faster than one strided copy of a long take); ``dst``
+    defaults to a new C-contiguous array."""
+    if dst is None:
+        dst = np.empty(src.shape[::-1], dtype=src.dtype)
+    r, c = src.shape
+    if r >= c:
+        for a in range(0, r, block):
+            dst[:, a:a + block] = src[a:a + block].T
+    else:
+        for a in range(0, c, block):
+            dst[a:a + block] = src[:, a:a + block].T
+    return dst
+
+
 def frames_last(dst: np.ndarray, src: np.ndarray, block: int = 1024) -> np.ndarray:
     """``dst[...] = src.T`` for ``src`` with frames first and ``dst`` with frames last, in blocks of frames
     (several times faster than one strided copy of a long take)."""
@@ -83,7 +104,10 @@ def continuous(x: np.ndarray) -> np.ndarray:
     if x.shape[-1] < 2:
         return x
     dots = np.einsum("c...f,c...f->...f", x[..., 1:], x[..., :-1])
-    flips = np.cumsum(dots < 0, axis=-1, dtype=np.int32) & 1
+    neg = dots < 0
+    if not neg.any():  # the usual case for a smooth take: nothing to flip, no further passes
+        return x
+    flips = np.cumsum(neg, axis=-1, dtype=np.int32) & 1
     sign = 1.0 - 2.0 * flips
     x[..., 1:] *= sign
     return x
@@ -100,23 +124,28 @@ def normalize(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def _pieces(n: int):
-    return [slice(s, min(s + _PIECE, n)) for s in range(0, n, _PIECE)]
+def _pieces(shape: tuple):
+    """Slices of the last axis of an array of ``shape`` (..., n), each about ``_PIECE`` samples in all."""
+    n = shape[-1]
+    rows = int(np.prod(shape[:-1], dtype=np.int64)) if len(shape) > 1 else 1
+    step = max(256, _PIECE // max(rows, 1))
+    return [slice(s, min(s + step, n)) for s in range(0, n, step)]
 
 
-def log_residual(m: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(3, n) rotation vectors ``log(m^-1 q)`` (angle in [0, pi]) of (4, n) unit quaternions m, q."""
-    n = q.shape[1]
-    out = np.empty((3, n))
-    for s in _pieces(n):
-        _log_residual(m[:, s], q[:, s], out[:, s])
+def log_residual(m: np.ndarray, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(3, ..., n) rotation vectors ``log(m^-1 q)`` (angle in [0, pi]) of (4, ..., n) unit quaternions m, q
+    (``out``: where to write them, any (3, ..., n) array or view)."""
+    if out is None:
+        out = np.empty((3,) + q.shape[1:])
+    for s in _pieces(q.shape[1:]):
+        _log_residual(m[..., s], q[..., s], out[..., s])
     return out
 
 
 def _log_residual(m, q, out):
     mw, mx, my, mz = m
     qw, qx, qy, qz = q
-    t = np.empty(q.shape[1])
+    t = np.empty(qw.shape)
     w = mw * qw
     np.multiply(mx, qx, out=t)
     w += t
@@ -147,38 +176,41 @@ def _log_residual(m, q, out):
     z -= t
     np.multiply(my, qx, out=t)
     z += t
-    sign = np.where(w < 0, -1.0, 1.0)  # shortest representative: w >= 0
-    w *= sign
     s2 = x * x
     np.multiply(y, y, out=t)
     s2 += t
     np.multiply(z, z, out=t)
     s2 += t
     s = np.sqrt(s2)
-    small = s < 1e-3 * w  # angle < 2e-3 rad: 2 atan(s / w) / s by its series
-    f = np.arctan2(s, w)
-    np.divide(f, np.where(small, 1.0, s), out=f)
+    # 2 atan2(s, |w|) / s, signed by w (the shortest representative, w >= 0); below 2e-3 rad by its series
+    aw = np.abs(w)
+    small = s < 1e-3 * aw
+    f = np.arctan2(s, aw)
     if small.any():
-        ws = np.where(small, w, 1.0)
+        np.divide(f, np.where(small, 1.0, s), out=f)
+        ws = np.where(small, aw, 1.0)
         x2 = s2 / (ws * ws)
         f = np.where(small, (1.0 - x2 / 3.0 + x2 * x2 / 5.0) / ws, f)
+    else:
+        np.divide(f, s, out=f)
+    np.copysign(f, w, out=f)
     f *= 2.0
-    f *= sign
     out *= f
 
 
-def apply_residual(m: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(4, n) quaternions ``m exp(r)`` of (4, n) unit quaternions and (3, n) rotation vectors."""
-    n = r.shape[1]
-    out = np.empty((4, n))
-    for s in _pieces(n):
-        _apply_residual(m[:, s], r[:, s], out[:, s])
+def apply_residual(m: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(4, ..., n) quaternions ``m exp(r)`` of (4, ..., n) unit quaternions and (3, ..., n) rotation vectors
+    (``out``: where to write them, any (4, ..., n) array or view)."""
+    if out is None:
+        out = np.empty((4,) + r.shape[1:])
+    for s in _pieces(r.shape[1:]):
+        _apply_residual(m[..., s], r[..., s], out[..., s])
     return out
 
 
 def _apply_residual(m, r, out):
     rx, ry, rz = r
-    t = np.empty(r.shape[1])
+    t = np.empty(rx.shape)
     t2 = rx * rx
     np.multiply(ry, ry, out=t)
     t2 += t
@@ -189,10 +221,13 @@ def _apply_residual(m, r, out):
     sin_h = np.sin(half)
     c = np.cos(half) if half.max(initial=0.0) > 1.5 else np.sqrt(np.maximum(1.0 - sin_h * sin_h, 0.0))
     small = half < 5e-4
-    k = np.divide(sin_h, np.where(small, 1.0, 2.0 * half), out=sin_h)  # sin(|r|/2) / |r|
     if small.any():
+        k = np.divide(sin_h, np.where(small, 1.0, 2.0 * half), out=sin_h)  # sin(|r|/2) / |r|
         k = np.where(small, 0.5 - t2 / 48.0 + t2 * t2 / 3840.0, k)
         c = np.where(small, 1.0 - t2 / 8.0 + t2 * t2 / 384.0, c)
+    else:
+        half *= 2.0
+        k = np.divide(sin_h, half, out=sin_h)
     ex = rx * k
     ey = ry * k
     ez = rz * k

@@ -48,8 +48,13 @@ def _box3(x: np.ndarray, width: int) -> np.ndarray:
     if width <= 1:
         return x.copy()
     y = uniform_filter1d(x, width, axis=-1, mode="nearest")
-    y = uniform_filter1d(y, width, axis=-1, mode="nearest")
-    return uniform_filter1d(y, width, axis=-1, mode="nearest")
+    uniform_filter1d(y, width, axis=-1, mode="nearest", output=y)
+    return uniform_filter1d(y, width, axis=-1, mode="nearest", output=y)
+
+
+def _columns(js: np.ndarray):
+    """A slice for sorted indices that are contiguous, else the indices."""
+    return slice(int(js[0]), int(js[-1]) + 1) if js[-1] - js[0] + 1 == js.size else js
 
 
 def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust: bool = False) -> np.ndarray:
@@ -63,45 +68,58 @@ def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust:
         return rot.copy()
     out = np.empty_like(rot)  # every column is written: filtered, or copied if unchanged
     rest = np.setdiff1d(np.arange(n_joints), joints)
-    out[:, rest] = rot[:, rest]
-    contiguous = np.array_equal(joints, np.arange(joints[0], joints[-1] + 1))
+    if rest.size:
+        out[:, rest] = rot[:, rest]
 
     def work(sl):
         js = joints[sl]
-        cols = slice(js[0], js[-1] + 1) if contiguous else js
-        x = K.continuous(K.to_component_major(rot, cols))  # (4, j, F)
-        moving = (x != x[..., :1]).any(axis=(0, 2))
+        cols = _columns(js)
+        # (j, 4, F): each joint's components as contiguous rows (one blocked 2-D transpose of (F, 4 j))
+        x = K.transpose(rot[:, cols].reshape(f, -1)).reshape(js.size, 4, f)
+        moving = (x != x[..., :1]).any(axis=(1, 2))
         if not moving.all():
             out[:, js[~moving]] = rot[:, js[~moving]]
-            js, x = js[moving], x[:, moving]
-        if js.size:
-            q = _filter_quaternions(x, fn, mean_window, robust)
-            if contiguous and js.size == js[-1] - js[0] + 1:
-                K.frames_first(out[:, js[0]:js[-1] + 1], q)
-            else:
-                out[:, js] = q.transpose(2, 1, 0)
+            js, x = js[moving], x[moving]
+            cols = _columns(js) if js.size else cols
+        if not js.size:
+            return
+        q = _filter_quaternions(x, fn, mean_window, robust)  # (j, 4, F)
+        if isinstance(cols, slice):  # straight into the output's columns (a view of the contiguous output)
+            K.transpose(q.reshape(-1, f), out.reshape(f, -1)[:, 4 * cols.start:4 * cols.stop])
+        else:
+            out[:, js] = K.transpose(q.reshape(-1, f)).reshape(f, js.size, 4)
 
     K.parallel_map(work, K.joint_chunks(joints.size, f))
     return out
 
 
 def _filter_quaternions(x: np.ndarray, fn, mean_window: int, robust: bool) -> np.ndarray:
-    """(4, J, F) hemisphere-continuous unit quaternions filtered in the log space around a local mean."""
-    _, nj, f = x.shape
-    centre = signals.running_median(x, mean_window) if robust else _box3(x, mean_window)
-    m = K.normalize(centre)
-    r = K.log_residual(m.reshape(4, -1), x.reshape(4, -1)).reshape(3, nj, f)
-    far = np.einsum("cjf,cjf->jf", r, r).max(axis=-1) > _BIG_RESIDUAL ** 2
+    """(J, 4, F) unit quaternions (contiguous) filtered in the log space around a local mean, in place."""
+    nj, _, f = x.shape
+    xc = x.transpose(1, 0, 2)  # (4, J, F) view: the kernels' component-major layout
+    K.continuous(xc)
+    flat = x.reshape(-1, f)
+    centre = signals.running_median(flat, mean_window) if robust else _box3(flat, mean_window)
+    m = K.normalize(centre.reshape(nj, 4, f).transpose(1, 0, 2))
+    r = np.empty((nj, 3, f))  # rows (j, component) contiguous for the row filter
+    rv = r.transpose(1, 0, 2)
+    K.log_residual(m, xc, rv)
+    far = np.einsum("cjf,cjf->jf", rv, rv).max(axis=-1) > _BIG_RESIDUAL ** 2
     if far.any():  # fast spins: centre on the filtered components instead
-        m[:, far] = K.normalize(fn(x[:, far].reshape(-1, f)).reshape(4, -1, f))
-        r[:, far] = K.log_residual(m[:, far].reshape(4, -1), x[:, far].reshape(4, -1)).reshape(3, -1, f)
-    rf = fn(r.reshape(3 * nj, f)).reshape(3, -1)
-    return K.normalize(K.apply_residual(m.reshape(4, -1), rf)).reshape(4, nj, f)
+        mf = K.normalize(fn(x[far].reshape(-1, f)).reshape(-1, 4, f).transpose(1, 0, 2))
+        m[:, far] = mf
+        rf = np.empty((3,) + mf.shape[1:])
+        K.log_residual(mf, xc[:, far], rf)
+        rv[:, far] = rf
+    rf = fn(r.reshape(3 * nj, f)).reshape(nj, 3, f).transpose(1, 0, 2)
+    K.apply_residual(m, rf, xc)  # x is no longer needed: the output goes in its place
+    K.normalize(xc)
+    return x
 
 
 def filter_frames(x: np.ndarray, fn, cols=None) -> np.ndarray:
     """Copy of frames x (F, C) with the row filter ``fn`` applied to the columns ``cols`` (default all)
-    along the frames; a constant column is left exactly as it is. Joint chunks, up to two threads."""
+    along the frames; a constant column is left exactly as it is. Column chunks, up to two threads."""
     f = x.shape[0]
     cols = np.arange(x.shape[1]) if cols is None else np.asarray(cols, dtype=np.intp)
     if not cols.size or f < 2:
@@ -110,23 +128,22 @@ def filter_frames(x: np.ndarray, fn, cols=None) -> np.ndarray:
     rest = np.setdiff1d(np.arange(x.shape[1]), cols)
     if rest.size:
         out[:, rest] = x[:, rest]
-    dense = np.array_equal(cols, np.arange(cols[0], cols[-1] + 1))
 
     def work(sl):
-        c = slice(cols[sl][0], cols[sl][-1] + 1) if dense else cols[sl]
-        src = x[:, c]
-        xt = K.frames_last(np.empty(src.shape[::-1]), src)  # (C, F)
+        cs = cols[sl]
+        c = _columns(cs)
+        xt = K.transpose(x[:, c])  # (C, F)
         moving = (xt != xt[:, :1]).any(axis=-1)
-        if moving.all():
-            if dense:
-                K.frames_first(out[:, c], fn(xt))
-            else:
-                out[:, c] = fn(xt).T
+        if not moving.all():
+            out[:, cs[~moving]] = x[:, cs[~moving]]
+            cs, xt = cs[moving], xt[moving]
+            c = _columns(cs) if cs.size else c
+        if not cs.size:
+            return
+        if isinstance(c, slice):
+            K.transpose(fn(xt), out[:, c])
         else:
-            still = cols[sl][~moving]
-            out[:, still] = x[:, still]
-            if moving.any():
-                out[:, cols[sl][moving]] = fn(xt[moving]).T
+            out[:, cs] = fn(xt).T
 
     K.parallel_map(work, K.joint_chunks(cols.size, f))
     return out

@@ -24,7 +24,7 @@ from mocap.edit._kernels import odd_pad
 from mocap.errors import UsageError
 
 __all__ = ["check_cutoff", "check_order", "check_window", "check_positive", "savgol_min_window",
-           "butterworth", "savgol",
+           "butterworth", "butterworth_sos", "butterworth_pad", "butterworth_gain2", "zero_phase_fft", "savgol",
            "gaussian", "despike", "running_median"]
 
 
@@ -69,17 +69,76 @@ def savgol_min_window(polyorder: int) -> int:
     return max(3, polyorder + 1 if polyorder % 2 == 0 else polyorder + 2)
 
 
+_FFT_MIN = 1024  # frames from which the zero-phase filters run as a product in the frequency domain
+
+
+def butterworth_pad(fps: float, cutoff: float, order: int) -> int:
+    """Samples of odd reflection at each end for the Butterworth: about 30 time constants of the filter's
+    slowest pole (3 order fps / cutoff samples; at least scipy's default), so the start-up transient of a
+    trend dies out (to about 1e-13) before the signal begins."""
+    return max(3 * (2 * ((order + 1) // 2) + 1), int(math.ceil(3.0 * order * fps / cutoff)))
+
+
+def butterworth_gain2(n_fft: int, fps: float, cutoff: float, order: int) -> np.ndarray:
+    """|H|^2 of scipy's digital Butterworth low-pass (``butter``: the analog prototype by the bilinear
+    transform with pre-warping) at the ``n_fft // 2 + 1`` frequencies of a real FFT of length ``n_fft``:
+    ``1 / (1 + (tan(w / 2) / tan(pi cutoff / fps)) ^ (2 order))``, the gain of ``sosfiltfilt``."""
+    w = np.arange(n_fft // 2 + 1) * (np.pi / n_fft)  # half the angular frequency of each bin
+    with np.errstate(over="ignore", divide="ignore"):
+        ratio = np.tan(w) / math.tan(math.pi * cutoff / fps)
+        if n_fft % 2 == 0:
+            ratio[-1] = np.inf  # Nyquist: tan(pi / 2)
+        return 1.0 / (1.0 + ratio ** (2 * order))
+
+
+def zero_phase_fft(x: np.ndarray, pad: int, gain) -> np.ndarray:
+    """Rows of ``x`` (..., F) filtered by a real, even frequency response ``gain(n_fft)`` ((n_fft // 2 + 1,))
+    as one product in the frequency domain. Each row is extended by ``pad`` samples of point reflection at
+    both ends (as ``sosfiltfilt``'s odd extension) and then by its end values up to a fast FFT length, so
+    the circular convolution sees what ``sosfiltfilt`` assumes beyond its padding (constants); ``pad``
+    must cover the filter's impulse response."""
+    import scipy.fft
+
+    n = x.shape[-1]
+    rows = x.reshape(-1, n)
+    n_fft = scipy.fft.next_fast_len(n + 2 * pad + 2, real=True)
+    buf = np.empty((rows.shape[0], n_fft))
+    buf[:, pad:pad + n] = rows
+    buf[:, :pad] = 2.0 * rows[:, :1] - rows[:, pad:0:-1]
+    buf[:, pad + n:n + 2 * pad] = 2.0 * rows[:, -1:] - rows[:, -2:-pad - 2:-1]
+    fill = n + 2 * pad
+    half = fill + (n_fft - fill) // 2
+    buf[:, fill:half] = buf[:, fill - 1:fill]  # after the right end: its last value
+    buf[:, half:] = buf[:, :1]  # before the left end (circularly): its first value
+    spec = scipy.fft.rfft(buf, axis=-1, overwrite_x=True)
+    spec *= gain(n_fft)
+    y = scipy.fft.irfft(spec, n_fft, axis=-1, overwrite_x=True)
+    return y[:, pad:pad + n].reshape(x.shape)
+
+
 def butterworth(x: np.ndarray, fps: float, cutoff: float, order: int = 4) -> np.ndarray:
-    """Zero-phase Butterworth low-pass of the rows of ``x`` (..., F) sampled at ``fps``."""
+    """Zero-phase Butterworth low-pass of the rows of ``x`` (..., F) sampled at ``fps``: ``sosfiltfilt``
+    with odd padding of ``butterworth_pad`` samples. Rows of at least ``_FFT_MIN`` frames (and longer than
+    the padding) are filtered as the product by ``|H|^2`` in the frequency domain instead, which gives the
+    same result (to about 1e-12 of the signal's range) in a time independent of the order."""
+    n = x.shape[-1]
+    if n < 2:
+        return x.copy()
+    pad = butterworth_pad(fps, cutoff, order)
+    if n >= _FFT_MIN and n - 1 >= pad:
+        return zero_phase_fft(x, pad, lambda n_fft: butterworth_gain2(n_fft, fps, cutoff, order))
+    return butterworth_sos(x, fps, cutoff, order)
+
+
+def butterworth_sos(x: np.ndarray, fps: float, cutoff: float, order: int = 4) -> np.ndarray:
+    """The zero-phase Butterworth by ``scipy.signal.sosfiltfilt`` (the reference; used for short rows)."""
     from scipy.signal import butter, sosfiltfilt
 
     n = x.shape[-1]
     if n < 2:
         return x.copy()
     sos = butter(order, cutoff, fs=fps, output="sos")
-    # Reflect over about 30 time constants of the filter's slowest pole (3 order fps / cutoff samples; at
-    # least scipy's default) so that the start-up transient of a trend dies out before the signal begins.
-    pad = min(n - 1, max(3 * (2 * len(sos) + 1), int(math.ceil(3.0 * order * fps / cutoff))))
+    pad = min(n - 1, butterworth_pad(fps, cutoff, order))
     return sosfiltfilt(sos, x, axis=-1, padtype="odd", padlen=pad)
 
 

@@ -28,7 +28,7 @@ from mocap.io.atomic import write_bytes_atomic
 from mocap.motion import Motion, change_units, change_up
 from mocap.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Skeleton, length_scale
 
-__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh"]
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "channel_values"]
 
 _CHANNEL_CANON = {c.upper(): c for c in POSITION_CHANNELS + ROTATION_CHANNELS}
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
@@ -409,6 +409,17 @@ def format_bvh(motion: Motion, *, order: str | None = None, precision: int = 6, 
     else:
         body = format_fixed_rows(values, int(precision))
     return header.encode("utf-8") + motion_head.encode("ascii") + body
+
+
+def channel_values(motion: Motion, *, order: str | None = None, units: str = "cm",
+                   up: str = "y") -> tuple[tuple[tuple[str, ...], ...], np.ndarray]:
+    """(channels, values): every joint's channel names (joint index order; ``order`` as in `format_bvh`)
+    and the (F, C) values the MOTION section of `format_bvh` holds for them, joint after joint in index
+    order (the file has the same columns, joints depth first): positions in ``units`` with ``up`` the
+    vertical axis, rotations in degrees, continuous over time."""
+    m = change_up(change_units(motion, units), up)
+    channels = m.skeleton.channels if order is None else _reorder(m.skeleton.channels, order)
+    return channels, _motion_to_channels(m, channels)
 
 
 def _reorder(channels, order: str):

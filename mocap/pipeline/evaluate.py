@@ -59,23 +59,16 @@ def _f(x) -> float | None:
 def umeyama(src: np.ndarray, dst: np.ndarray, *, scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
     """Least-squares similarity dst ~ s R src + t (Umeyama 1991) of (N, 3) point sets; returns (s, R, t).
 
-    Needs N >= 3 points not all on a line for a unique rotation. ``scale=False`` fixes s = 1."""
+    Needs N >= 3 points not all on a line for a unique rotation. ``scale=False`` fixes s = 1. One fit of
+    `mocap.rotations.rigid.rigid_fit` (batched) with this function's checks."""
     src = np.asarray(src, np.float64)
     dst = np.asarray(dst, np.float64)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or src.shape[0] < 3:
         raise ValueError("umeyama needs two (N, 3) point sets with N >= 3")
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    cov = b.T @ a / src.shape[0]
-    U, D, Vt = np.linalg.svd(cov)
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1.0
-    R = U @ S @ Vt
-    var_s = np.mean(np.sum(a * a, axis=1))
-    s = float(np.trace(np.diag(D) @ S) / var_s) if scale and var_s > 0 else 1.0
-    t = mu_d - s * R @ mu_s
-    return s, R, t
+    from mocap.rotations.rigid import rigid_fit
+
+    fit = rigid_fit(src, dst, scale=scale)
+    return float(fit.scale), fit.R, fit.t
 
 
 def _rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:

@@ -30,6 +30,7 @@ from functools import lru_cache
 import numpy as np
 
 from mocap.markerset import Markers, MarkerSet
+from mocap.rotations.rigid import rigid_fit
 
 __all__ = ["GapFillOptions", "fill_gaps", "interior_gaps"]
 
@@ -122,23 +123,6 @@ def _spline_fill(pos: np.ndarray, measured: np.ndarray, gaps, opt: GapFillOption
     return out, done
 
 
-def _kabsch_batch(a: np.ndarray, b: np.ndarray, w: np.ndarray):
-    """Weighted best rigid fits b ~ R a + t over a batch: a, b (G, K, 3), w (G, K) >= 0. Returns R (G, 3, 3),
-    the centroids ca, cb (G, 3) and the weighted RMS of the fit (G,)."""
-    ws = w.sum(axis=1, keepdims=True)
-    ca = (a * w[..., None]).sum(axis=1) / ws
-    cb = (b * w[..., None]).sum(axis=1) / ws
-    a0, b0 = a - ca[:, None], b - cb[:, None]
-    h = np.einsum("gki,gkj->gij", a0 * w[..., None], b0)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(u @ vt))
-    u[:, :, 2] *= d[:, None]
-    r = np.transpose(u @ vt, (0, 2, 1))
-    res = b0 - np.einsum("gij,gkj->gki", r, a0)
-    rms = np.sqrt(((res ** 2).sum(axis=-1) * w).sum(axis=1) / ws[:, 0])
-    return r, ca, cb, rms
-
-
 def _rigid_fill(pos, measured, gaps, markerset: MarkerSet, names, opt: GapFillOptions, max_gap):
     index = {n: i for i, n in enumerate(names)}
     joint_of = {}
@@ -180,9 +164,9 @@ def _rigid_fill(pos, measured, gaps, markerset: MarkerSet, names, opt: GapFillOp
             b = np.nan_to_num(pos[fr][:, donors])
             est = np.full((fr.size, 3), np.nan)
             if enough.any():
-                rot, ca, cb, rms = _kabsch_batch(np.nan_to_num(a[enough]), b[enough], w[enough])
-                p = cb + np.einsum("gij,gj->gi", rot, pos[r, m] - ca)
-                p[rms > opt.max_rigid_rms] = np.nan
+                fit = rigid_fit(np.nan_to_num(a[enough]), b[enough], w[enough])
+                p = fit.dst_mean + np.einsum("gij,gj->gi", fit.R, pos[r, m] - fit.src_mean)
+                p[fit.rms > opt.max_rigid_rms] = np.nan
                 est[enough] = p
             fills.append(est)
         if len(fills) == 2:

@@ -49,6 +49,7 @@ import numpy as np
 
 from mocap.markerset import Markers, MarkerSet
 from mocap.reconstruct._label_template import Template, make_template
+from mocap.rotations.rigid import rigid_fit
 from mocap.skeleton import Skeleton
 
 __all__ = ["LabelOptions", "label_trajectories"]
@@ -102,17 +103,6 @@ class LabelOptions:
     pred_tol: float = 0.03
     pred_growth: float = 0.0005
     pred_max_gap: int = 60
-
-
-def _kabsch_rms(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray]:
-    """RMS of the best proper rigid fit src -> dst ((K, 3) each) and its rotation."""
-    a = src - src.mean(axis=0)
-    b = dst - dst.mean(axis=0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(u @ vt))
-    r = (u @ np.diag([1.0, 1.0, d]) @ vt).T
-    res = b - a @ r.T
-    return float(np.sqrt((res ** 2).sum(axis=1).mean())), r
 
 
 class _Seed:
@@ -177,10 +167,10 @@ class _Seed:
         idx = idx[asg[idx] >= 0]
         if idx.size < 3:
             return True
-        rms, r = _kabsch_rms(self.tpl.rest[idx], self.y[asg[idx]])
-        if not np.isfinite(rms) or rms > self.opt.tol_exact:
+        fit = rigid_fit(self.tpl.rest[idx], self.y[asg[idx]])
+        if not np.isfinite(fit.rms) or fit.rms > self.opt.tol_exact:
             return False
-        if self.tpl.upright[a] and r[2, 2] < self.cos_up:
+        if self.tpl.upright[a] and fit.R[2, 2] < self.cos_up:
             return False
         return True
 
@@ -196,7 +186,7 @@ class _Seed:
         for g in self.tpl.groups:
             gi = g[self.tpl.upright[g] & (asg[g] >= 0)]
             if gi.size >= 3:
-                rots.append(_kabsch_rms(self.tpl.rest[gi], self.y[asg[gi]])[1])
+                rots.append(rigid_fit(self.tpl.rest[gi], self.y[asg[gi]]).R)
         cos_max = np.cos(np.radians(self.opt.trunk_twist_deg))
         for i in range(len(rots)):
             for j in range(i + 1, len(rots)):
@@ -204,8 +194,8 @@ class _Seed:
                     return False
         y = self.y[asg[idx]]
         a = self.tpl.rest[idx]
-        _, r = _kabsch_rms(a, y)
-        res = (y - y.mean(axis=0)) - (a - a.mean(axis=0)) @ r.T
+        fit = rigid_fit(a, y)
+        res = (y - fit.dst_mean) - (a - fit.src_mean) @ fit.R.T
         return bool(np.sqrt((res ** 2).sum(axis=1)).max() < self.opt.trunk_tol)
 
     def _hypotheses(self, unit: np.ndarray) -> list[tuple[np.ndarray, float]]:
@@ -318,8 +308,8 @@ class _Seed:
         if idx.size < 3:
             return None
         a, y = self.tpl.rest[idx], self.y[asg[idx]]
-        _, r = _kabsch_rms(a, y)
-        return ((self.y - y.mean(axis=0)) @ r + a.mean(axis=0))[:, 0]
+        fit = rigid_fit(a, y)
+        return ((self.y - fit.dst_mean) @ fit.R + fit.src_mean)[:, 0]
 
     def _unique(self, asg: np.ndarray) -> np.ndarray:
         """Drop labels the window does not determine: a segment's labels when the same trajectories in
@@ -375,11 +365,11 @@ class _Seed:
         if idx.size < 3:
             return 0
         a, y = self.tpl.rest[idx], self.y[asg[idx]]
-        _, r = _kabsch_rms(a, y)
+        fit = rigid_fit(a, y)
         limb = np.flatnonzero(~self.tpl.upright & (asg >= 0) & (np.abs(self.tpl.rest[:, 0]) >= 0.1))
         if not limb.size:
             return 0
-        local = (self.y[asg[limb]] - y.mean(axis=0)) @ r + a.mean(axis=0)
+        local = (self.y[asg[limb]] - fit.dst_mean) @ fit.R + fit.src_mean
         return int((np.sign(local[:, 0]) != np.sign(self.tpl.rest[limb, 0])).sum())
 
     def _filter(self, v: int, idx: np.ndarray, unit: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -570,17 +560,8 @@ class _State:
             pred = own.copy()  # without neighbours: the label stays where it was
             enough = w.sum(axis=1) >= 3
             if enough.any():
-                a_ = np.nan_to_num(p_ref[enough])
-                b_ = np.nan_to_num(p_now[enough])
-                ww = w[enough][..., None]
-                ca = (a_ * ww).sum(1) / ww.sum(1)
-                cb = (b_ * ww).sum(1) / ww.sum(1)
-                h = np.einsum("lki,lkj->lij", (a_ - ca[:, None]) * ww, b_ - cb[:, None])
-                u, _, vt = np.linalg.svd(h)
-                dsign = np.sign(np.linalg.det(u @ vt))
-                u[:, :, 2] *= dsign[:, None]
-                r = np.transpose(u @ vt, (0, 2, 1))
-                pred[enough] = cb + np.einsum("lij,lj->li", r, own[enough] - ca)
+                fit = rigid_fit(np.nan_to_num(p_ref[enough]), np.nan_to_num(p_now[enough]), w[enough])
+                pred[enough] = fit.dst_mean + np.einsum("lij,lj->li", fit.R, own[enough] - fit.src_mean)
             # Without three neighbours to carry it, only a loose reach check (a large value rejects,
             # none supports).
             tol = opt.pred_tol + opt.pred_growth * gap

@@ -5,10 +5,17 @@ re-solved. Everything is vectorised over all points of all frames (loops only ov
 A point has at most one view per camera, so the views are held densely: ``xn`` (P, C, 2) undistorted
 normalised coordinates (x_cam / z_cam, y_cam / z_cam; see `undistort_detections`) and a (P, C) mask
 (`to_dense` scatters flat observations into it). World: metres, Z-up; errors in pixels.
+
+Two implementations of the same arithmetic: compiled kernels (`_triangulation_kernels`, numba: one pass per
+detection and one per point, nothing materialised in between, run on all cores by threads) where numba is
+installed, else numpy batches (whole-array expressions; about 4x slower: bound by memory traffic and the
+per-operation overhead of ~100 small array operations per batch). ``MOCAP_NUMBA=0`` forces numpy.
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,11 +27,57 @@ __all__ = ["TriangulationResult", "undistort_detections", "triangulate_dense", "
            "camera_offsets", "reprojection_errors"]
 
 
+_KERNELS = None  # the kernels module once loaded, False where numba is missing or turned off
+_POOL = None  # (workers, ThreadPoolExecutor)
+_ROWS_PER_TASK = 16384  # rows per thread task: big enough to make the task overhead (~50 us) negligible
+
+
+def _kernels():
+    """`_triangulation_kernels`, or None (numba not installed, or ``MOCAP_NUMBA=0``). Imported on first
+    use: numba's start-up (~0.3 s, compiled code from its cache) is paid only by commands that triangulate."""
+    global _KERNELS
+    if os.environ.get("MOCAP_NUMBA", "1") == "0":
+        return None
+    if _KERNELS is None:
+        try:
+            from mocap.reconstruct import _triangulation_kernels as k
+        except ImportError:
+            k = False
+        _KERNELS = k
+    return _KERNELS or None
+
+
+def _n_threads() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _parallel(fn, n: int, *args):
+    """fn(*args, lo, hi) over [0, n) in tasks of about `_ROWS_PER_TASK` rows, spread over the cores by a
+    thread pool (the kernels release the GIL); small inputs in this thread."""
+    global _POOL
+    workers = _n_threads()
+    tasks = -(-n // _ROWS_PER_TASK)
+    if workers == 1 or tasks <= 1:
+        fn(*args, 0, n)
+        return
+    tasks = max(tasks, 2 * workers)  # several tasks per worker: a core that another process slows takes fewer
+    bounds = np.linspace(0, n, tasks + 1).astype(np.int64)
+    if _POOL is None or _POOL[0] != workers:
+        _POOL = (workers, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mocap-tri"))
+    futures = [_POOL[1].submit(fn, *args, int(bounds[i]), int(bounds[i + 1])) for i in range(tasks)]
+    for f in futures:
+        f.result()
+
+
 @dataclass(frozen=True, eq=False)
 class TriangulationResult:
     """xyz (P, 3) metres (NaN where fewer than 2 cameras remain); residual (P,) RMS reprojection error in
     pixels over the cameras used; n_cameras (P,) cameras used; used (P, C) bool per view (False: not seen,
-    dropped as an outlier, or its point failed); error (P, C) reprojection error of each view, px."""
+    dropped as an outlier, or its point failed); error (P, C) reprojection error of each view (dropped ones
+    included), px, NaN where not seen."""
 
     xyz: np.ndarray
     residual: np.ndarray
@@ -43,9 +96,19 @@ def camera_offsets(camera: np.ndarray, n_cameras: int):
 
 def undistort_detections(rig: CameraRig, camera, xy) -> np.ndarray:
     """(N, 2) undistorted normalised coordinates of raw pixels ``xy`` (N, 2) seen by cameras ``camera``
-    (N,): the camera model's Newton inverse, 3 steps, then 12 for the few points not yet within 1e-6 px."""
+    (N,): the camera model's Newton inverse. Compiled: per detection until a step is below 1e-8 (the error
+    is then ~1e-16), at most 20 steps; numpy: 3 steps, then 12 for the few points not yet within 1e-6 px."""
     camera = np.asarray(camera, np.int64)
     xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    kern = _kernels()
+    if kern is not None:
+        xy = np.ascontiguousarray(xy)
+        camera = np.ascontiguousarray(camera)
+        if camera.size and (camera.min() < 0 or camera.max() >= rig.n_cameras):
+            raise IndexError(f"camera index out of range 0..{rig.n_cameras - 1}")
+        out = np.empty_like(xy)
+        _parallel(kern.undistort_rows, xy.shape[0], xy, camera, _cams_for(rig).par, out, 1e-8, 20)
+        return out
     out = np.empty_like(xy)
     order, off = camera_offsets(camera, rig.n_cameras)
     for c in range(rig.n_cameras):  # a loop over cameras, each vectorised
@@ -102,9 +165,12 @@ class _Cams:
 
     def __init__(self, rig: CameraRig):
         self.rig = rig
-        self.R = np.asarray(rig.R, np.float64)
-        self.t = np.asarray(rig.tvec, np.float64)
+        self.R = np.ascontiguousarray(rig.R, np.float64)
+        self.t = np.ascontiguousarray(rig.tvec, np.float64)
         self.fx, self.fy = rig.K[:, 0, 0], rig.K[:, 1, 1]
+        # the compiled kernels' camera table: fx, skew, cx, fy, cy, k1, k2, p1, p2, k3
+        self.par = np.ascontiguousarray(np.concatenate([rig.K[:, 0, 0:3], rig.K[:, 1, 1:3], rig.dist[:, :5]],
+                                                       axis=1), np.float64)
         C = self.R.shape[0]
         # X @ W + b gives the camera coordinates of all cameras at once, x of every camera first
         self._W = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(3 * C, 3).T)
@@ -184,7 +250,26 @@ def reprojection_errors(cams: _Cams, X, xy) -> np.ndarray:
     return np.where(zc > 1e-9, err, np.inf)
 
 
-_CHUNK = 8192  # points per batch: the (P, C) temporaries then stay in the CPU caches
+_CHUNK = 8192  # points per numpy batch: the (P, C) temporaries then stay in the CPU caches
+
+
+def _compiled(kern, cams: _Cams, xn, xy, V, iterations, outlier_px, min_cameras, max_drops):
+    """The compiled kernel over views ``V`` (P, C) (rows of the flat xn (N, 2) and xy (N, 2), -1: not
+    seen), on all cores."""
+    V = np.ascontiguousarray(V, np.int64)
+    P, C = V.shape
+    xn = np.ascontiguousarray(xn, np.float64).reshape(-1, 2)
+    xy = np.ascontiguousarray(xy, np.float64).reshape(-1, 2)
+    if V.size and V.max() >= min(xn.shape[0], xy.shape[0]):
+        raise IndexError("view row out of range")
+    X = np.empty((P, 3))
+    residual = np.empty(P)
+    ncam = np.empty(P, np.int64)
+    used = np.empty((P, C), bool)
+    error = np.empty((P, C))
+    _parallel(kern.triangulate_rows, P, xn, xy, V, cams.R, cams.t, cams.par, int(iterations),
+              float(outlier_px), int(min_cameras), int(max_drops), X, residual, ncam, used, error)
+    return TriangulationResult(X, residual, ncam, used, error)
 
 
 def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1, outlier_px: float = 2.0,
@@ -196,10 +281,21 @@ def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1,
     Linear least squares, ``iterations`` Gauss-Newton steps; then, up to ``max_drops`` rounds, each point
     whose worst view is off by more than ``outlier_px`` pixels and that keeps at least ``min_cameras``
     cameras without it drops that view and is re-solved. Points with fewer than 2 cameras get NaN.
-    Returns a `TriangulationResult` whose ``used`` and ``error`` are (P, C). Points are processed in
-    batches of ``chunk`` (the same results, faster: memory traffic, not arithmetic, bounds numpy here)."""
+    Returns a `TriangulationResult` whose ``used`` and ``error`` are (P, C). The numpy implementation
+    processes points in batches of ``chunk`` (the same results, faster: memory traffic bounds it)."""
     seen = np.asarray(seen, bool)
     P = seen.shape[0]
+    min_cameras = max(2, int(min_cameras))
+    kern = _kernels()
+    if kern is not None:
+        cams = _cams_for(rig)
+        C = seen.shape[1]
+        xn = np.asarray(xn, np.float64)
+        if xy is None:
+            xy = cams.pixels(np.where(seen, xn[..., 0], 0.0), np.where(seen, xn[..., 1], 0.0))
+        V = np.where(seen, np.arange(P * C, dtype=np.int64).reshape(P, C), -1)
+        return _compiled(kern, cams, xn.reshape(P * C, 2), np.asarray(xy, np.float64).reshape(P * C, 2), V,
+                         iterations, outlier_px, min_cameras, max_drops)
     if P > chunk:
         parts = [triangulate_dense(rig, xn[s:s + chunk], seen[s:s + chunk],
                                    xy=None if xy is None else xy[s:s + chunk], iterations=iterations,
@@ -210,7 +306,6 @@ def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1,
     cams = _cams_for(rig)
     xn = np.where(seen[..., None], np.asarray(xn, np.float64), 0.0)
     xy = cams.pixels(xn[..., 0], xn[..., 1]) if xy is None else np.asarray(xy, np.float64)
-    min_cameras = max(2, int(min_cameras))
     used = seen.copy()
     X = _gauss_newton(cams, xn, used.astype(np.float64), _linear(cams, xn, used.astype(np.float64)),
                       iterations)
@@ -235,6 +330,7 @@ def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1,
     X[bad_pt] = np.nan
     residual[bad_pt] = np.nan
     used &= ~bad_pt[:, None]
+    err[~seen] = np.nan
     return TriangulationResult(X, residual, np.where(bad_pt, 0, ncam).astype(np.int64), used, err)
 
 
@@ -280,7 +376,12 @@ def triangulate_labelled(rig: CameraRig, frame, camera, label, xy, xn, n_frames:
         ok = seen.sum(axis=1) >= max(2, min_cameras)
         V, seen, uk = V[ok], seen[ok], uk[ok]
         V = np.where(seen, V, -1)
-    Vi = np.maximum(V, 0)
-    res = triangulate_dense(rig, np.asarray(xn)[Vi], seen, xy=np.asarray(xy)[Vi], iterations=iterations,
-                            outlier_px=outlier_px, min_cameras=min_cameras)
+    kern = _kernels()
+    if kern is not None:  # the kernel reads the views' rows itself: no (P, C, 2) copies
+        res = _compiled(kern, _cams_for(rig), xn, xy, np.where(seen, V, -1), iterations, outlier_px,
+                        max(2, int(min_cameras)), 2)
+    else:
+        Vi = np.maximum(V, 0)
+        res = triangulate_dense(rig, np.asarray(xn)[Vi], seen, xy=np.asarray(xy)[Vi], iterations=iterations,
+                                outlier_px=outlier_px, min_cameras=min_cameras)
     return uk // n_labels, uk % n_labels, res, np.where(res.used, V, -1)

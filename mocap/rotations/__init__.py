@@ -1,4 +1,5 @@
-"""Rotations: unit quaternions, rotation vectors, Euler angles, interpolation and time continuity.
+"""Rotations: unit quaternions, rotation vectors, Euler angles, interpolation, time continuity and rigid
+(Kabsch / Umeyama) fits of point sets (``mocap.rotations.rigid``).
 
 Conventions (all modules): quaternions are unit, scalar first (w, x, y, z), in the last axis of
 shape (..., 4); Hamilton product; active rotations v' = q v q*. Matrices (..., 3, 3) act on column
@@ -28,6 +29,7 @@ from mocap.rotations.quaternion import (
     quat_to_matrix,
     quat_to_xyzw,
 )
+from mocap.rotations.rigid import rigid_fit, svd_rotation
 from mocap.rotations.rotvec import quat_exp, quat_from_rotvec, quat_log, quat_to_axis_angle, quat_to_rotvec
 
 __all__ = [
@@ -57,4 +59,6 @@ __all__ = [
     "quat_continuous",
     "euler_continuous",
     "quat_to_euler_continuous",
+    "rigid_fit",
+    "svd_rotation",
 ]

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mocap.rotations.rigid import rigid_fit
+
 __all__ = ["best_rotation", "best_axis_angle", "axis_rotation", "quat_to_mat", "mat_to_quat", "kabsch"]
 
 
@@ -152,16 +154,10 @@ def best_axis_angle(S: np.ndarray, axis: np.ndarray) -> np.ndarray:
 def kabsch(local: np.ndarray, world: np.ndarray, weights: np.ndarray):
     """Weighted rigid fit world ~ R local + t, batched: local (..., K, 3) or (K, 3), world (..., K, 3),
     weights (..., K) (0 for a missing point; world may be anything finite there).
-    Returns R (..., 3, 3), t (..., 3), and the weight sum (...,)."""
-    w = np.asarray(weights, dtype=np.float64)
-    wsum = w.sum(axis=-1)
-    ws = np.where(wsum > 0, wsum, 1.0)[..., None]
-    local = np.broadcast_to(local, world.shape)
-    cl = np.einsum("...k,...ki->...i", w, local) / ws
-    cw = np.einsum("...k,...ki->...i", w, world) / ws
-    a = local - cl[..., None, :]
-    y = world - cw[..., None, :]
-    S = np.matmul((a * w[..., None]).swapaxes(-1, -2), y)
-    R = best_rotation(S)
-    t = cw - np.einsum("...ij,...j->...i", R, cl)
-    return R, t, wsum
+    Returns R (..., 3, 3), t (..., 3), and the weight sum (...,).
+
+    `mocap.rotations.rigid.rigid_fit` with `best_rotation` (Horn) as its rotation: ~10x faster than its
+    default batched SVD for many small fits; the rotation of degenerate fits (fewer than three markers
+    off a line) is the one `best_rotation` picks, which the initial solution's results depend on."""
+    fit = rigid_fit(local, world, weights, rotation=best_rotation)
+    return fit.R, fit.t, fit.weight

@@ -98,6 +98,7 @@ class IKOptions:
     x_tol: float = 1e-8
     chunk: int = 32
     small_chunk: int = 32
+    initial_lambda: float = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -315,15 +316,13 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     rot_f = jnp.asarray(rot_np, dtype=jnp.float64)[:, None]
     # Markers on each joint's subtree, as a (J, M) matrix: subtree sums of per-marker moments.
     sub_jm = jnp.asarray(anc[model.marker_joints].T, dtype=jnp.float64)
-    # Priors: each joint's 3x3 block of its slots, gathered into (D, D) (index 9J: a zero).
-    blk = np.full((D, D), 9 * J, np.int64)
-    both = same & rot_np[:, None] & rot_np[None, :]
-    blk[both] = (dj_np[:, None] * 9 + model.dof_slot[:, None] * 3 + model.dof_slot[None, :])[both]
-    blk = jnp.asarray(blk)
+    # Priors: each rotation parameter's row of its joint's prior Jacobian (J, K, 3 slots) is gathered
+    # (index 3J: a zero row), and the prior's part of H is (D, K) @ (K, D) masked to same-joint pairs (a
+    # (D, D) gather of the joints' 3x3 blocks was 6 % of an iteration).
     gvec = jnp.asarray(np.where(rot_np, dj_np * 3 + model.dof_slot, 3 * J))
+    slot_is = jnp.asarray((model.dof_slot[None, :] == np.arange(3)[:, None]) & rot_np[None, :], jnp.float64)
     is_trans = jnp.asarray(~rot_np, dtype=jnp.float64)
     trans_all = jnp.asarray(np.where(~rot_np, model.dof_slot, 0))
-    eye = jnp.eye(D)
 
     def dense_normal_equations(x, r, wi, wp, a):
         """J^T W J and J^T W r in closed form from subtree moments of the markers (no Jacobian matrix).
@@ -472,9 +471,12 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         h, g = dense_normal_equations(x, r, wi, wp, a)
         # Per-joint priors and limits: their Jacobian with respect to each joint's 3 slots.
         _, jp = prior_terms(q, qref, geom[2][0], slot_left_axes(q, wq))  # (J, K, 3)
-        hb = jnp.einsum("jks,jkt->jst", jp, jp).reshape(-1)
+        hb = jnp.einsum("jks,jkt->jst", jp, jp)  # (J, 3, 3)
         gb = jnp.einsum("jks,jk->js", jp, pv).reshape(-1)
-        h = h + jnp.concatenate([hb, jnp.zeros(1)])[blk]
+        # H's prior part: each rotation parameter's row of its joint's block (D, 3), spread over the
+        # columns by their slot, masked to the same joint: elementwise, no (D, D) gather.
+        rows = jnp.concatenate([hb.reshape(3 * J, 3), jnp.zeros((1, 3))])[gvec]
+        h = h + m_same * (rows[:, 0:1] * slot_is[0] + rows[:, 1:2] * slot_is[1] + rows[:, 2:3] * slot_is[2])
         g = g + jnp.concatenate([gb, jnp.zeros(1)])[gvec]
         if use_smooth:
             sw2 = geom[2][1] ** 2
@@ -495,8 +497,11 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         def body(state):
             k, q, t, lam, cost, aux, done, iters = state
             h, g = linearise(q, t, aux, qref, tref, geom)
-            damp = lam * (jnp.diag(h) + 1e-9 * (1.0 + jnp.max(jnp.diag(h))))
-            chol = jnp.linalg.cholesky(h + jnp.diag(damp) + 1e-12 * eye)
+            hd = jnp.diagonal(h)
+            damp = lam * (hd + 1e-9 * (1.0 + jnp.max(hd))) + 1e-12
+            # H is symmetric: no symmetrisation (jnp.linalg.cholesky's (H + H^T) / 2 was a second pass
+            # over H), and its transpose is the column-major matrix LAPACK wants (a free relayout).
+            chol = jax.lax.linalg.cholesky(jnp.swapaxes(h + jnp.diag(damp), 0, 1), symmetrize_input=False)
             step = -jax.scipy.linalg.cho_solve((chol, True), g)
             step = jnp.where(jnp.isfinite(step), step, 0.0)
             qn, tn = update(q, t, aux[0], step)
@@ -505,7 +510,8 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
             # Converged when the step moves the markers by less than move_tol (RMS, from the
             # linearisation): a weakly determined direction (an unobservable twist) that creeps on
             # does not keep a frame going. Or when the step is tiny in every parameter.
-            moved = jnp.sqrt(jnp.maximum(step @ (h @ step), 0.0) / wsum)
+            # step' H step from the system solved, (H + diag(damp)) step = -g: no product with H.
+            moved = jnp.sqrt(jnp.maximum(-(step @ g) - jnp.sum(damp * step * step), 0.0) / wsum)
             small = (moved < opts.move_tol) | (jnp.max(jnp.abs(step)) < opts.x_tol)
             conv = (accept & small) | (lam > 1e12)
             q, t, cost, aux = jax.tree_util.tree_map(lambda new, old: jnp.where(accept, new, old),
@@ -566,7 +572,7 @@ def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: in
     hit = _compiled.cache_info().hits
     # Only the kernel's settings key the compiled function (not the iteration counts or chunk sizes).
     kernel_opts = replace(opts, first_iterations=0, more_iterations=0, max_iterations=0, chunk=0,
-                          small_chunk=0, smooth_weight=0.0, smooth_translation_weight=0.0)
+                          small_chunk=0, initial_lambda=0.0, smooth_weight=0.0, smooth_translation_weight=0.0)
     fn, secs = _compiled(model.key, _Ref(model), kernel_opts, use_smooth, batch)
     return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
 
@@ -615,7 +621,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     else:
         qref, tref = q, t
     geom = (np.asarray(sk.offsets, np.float64), np.asarray(model.marker_offsets, np.float64), weights)
-    lam = np.full(F, 1e-3)
+    lam = np.full(F, float(opts.initial_lambda))
     iters = np.zeros(F, np.int64)
     done = np.zeros(F, bool)
     cost = np.full(F, np.nan)
