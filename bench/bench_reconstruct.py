@@ -8,7 +8,8 @@ occlusion, merging, dropouts and ghosts).
    the threshold, try every way of dropping 1, 2, ... cameras and keep the best): points per second
    and 3D error against the truth.
 2. The full unlabelled reconstruction (`mocap.reconstruct.reconstruct` with the marker set and
-   skeleton): seconds per step, and the quality figures of the issue's bars.
+   skeleton): seconds per step, and the quality figures of the issue's bars, the 3D error of the
+   labelled samples per frame (before temporal smoothing) and smoothed.
 
     python bench/bench_reconstruct.py [--duration 60] [--repeats 3] [--peer-points 20000]
 """
@@ -206,6 +207,8 @@ def main() -> None:
     mk_out = res.markers
     name_idx = [ms.names.index(n) if n in ms.names else -1 for n in mk_out.names]
     lab_ok = lab_n = 0
+    raw_mk = res.unsmoothed if res.unsmoothed is not None else mk_out
+    se_raw = se_sm = n_err = 0.0
     for j, i in enumerate(name_idx):
         p = mk_out.positions[:, j]
         seen = np.isfinite(p).all(-1)
@@ -213,12 +216,22 @@ def main() -> None:
             seen &= ~mk_out.filled[:, j]
         lab_n += seen.sum()
         if i >= 0:
-            lab_ok += (np.linalg.norm(p[seen] - X[seen, i], axis=1) < 0.01).sum()
+            right = np.linalg.norm(p[seen] - X[seen, i], axis=1) < 0.01
+            lab_ok += right.sum()
+            # the per-frame (raw) and smoothed error of the same samples, against their label's truth
+            f = np.flatnonzero(seen)[right]
+            se_raw += float(np.sum((raw_mk.positions[f, j] - X[f, i]) ** 2))
+            se_sm += float(np.sum((p[f] - X[f, i]) ** 2))
+            n_err += f.size
+    sm = res.report.get("smoothing", {})
     quality = [
         f"- marker-frames seen by >= 2 cameras reconstructed: {100 * rec[ncam >= 2].mean():.2f} % "
         f"(>= 3 cameras: {100 * rec[ncam >= 3].mean():.2f} %; bar 99.5 %)",
-        f"- RMS 3D error of the points: {1000 * np.sqrt(np.mean(dn[good] ** 2)):.3f} mm (bar 0.5 mm; the "
+        f"- RMS 3D error of the points: {1000 * np.sqrt(np.mean(dn[good] ** 2)):.3f} mm (per frame; the "
         f"0.2 px noise alone gives about this: see docs/reconstruction.md)",
+        f"- RMS 3D error of the labelled trajectories' measured samples (against their label's true marker; "
+        f"{int(n_err)} samples): per-frame {1000 * np.sqrt(se_raw / max(n_err, 1)):.3f} mm, smoothed "
+        f"({sm.get('method', 'none')}) {1000 * np.sqrt(se_sm / max(n_err, 1)):.3f} mm (bar 0.5 mm)",
         f"- ghosts (points > 1 cm from every marker): {100 * (~good).mean():.3f} % (bar 0.1 %)",
         f"- output samples carrying the right label: {100 * lab_ok / max(lab_n, 1):.2f} %",
     ]
@@ -246,7 +259,7 @@ def main() -> None:
         *table,
         "",
         "Full unlabelled reconstruction (correspondence, triangulation, tracking, labelling with the marker "
-        "set and skeleton, gap filling):",
+        "set and skeleton, temporal smoothing, gap filling):",
         "",
         *step_rows,
         "",

@@ -17,7 +17,8 @@ def register(sub) -> None:
         "reconstruct", help="2D detections to labelled 3D marker trajectories (TRC or C3D)",
         description="Reconstruct 3D marker trajectories from 2D detections (CSV or NPZ) or infrared-style "
                     "frames (--images) seen by calibrated cameras: correspondence of unlabelled blobs, "
-                    "triangulation, tracking, labelling with a marker set and skeleton, gap filling. "
+                    "triangulation, tracking, labelling with a marker set and skeleton, temporal smoothing, "
+                    "gap filling. "
                     "INPUT is a detections file, or a session folder (detections, fps, marker set and "
                     "skeleton from its session.toml; calibration default SESSION/output/calibration.toml, "
                     "output default SESSION/output/markers.trc).")
@@ -38,6 +39,9 @@ def register(sub) -> None:
     p.add_argument("--max-rigid-gap", type=int, help="longest gap filled from the marker's segment, frames")
     p.add_argument("--min-cameras", type=int, help="cameras an unlabelled point needs (default 3)")
     p.add_argument("--no-fill", action="store_true", help="do not fill gaps")
+    p.add_argument("--smoothing", metavar="gcv|none|HZ", help="temporal smoothing of each run of measured "
+                   "samples before gap filling: gcv (the level chosen from the data by generalised "
+                   "cross-validation, the default), none, or a fixed cutoff frequency in Hz")
     p.add_argument("--max-frames", type=int, help="refuse detections spanning more frames than this (last "
                    "frame index + 1), checked before anything is allocated (default 10,000,000)")
     p.add_argument("--max-detections", type=int, help="refuse a frame with more detections than this, all "
@@ -64,6 +68,19 @@ def _options(args, base=None):
         changes["min_cameras"] = args.min_cameras
     if args.no_fill:
         changes["fill_gaps"] = False
+    if args.smoothing is not None:
+        v = args.smoothing.strip().lower()
+        if v in ("gcv", "none"):
+            changes["smoothing"] = v
+        else:
+            try:
+                hz = float(v.removesuffix("hz"))
+            except ValueError:
+                hz = float("nan")
+            if not (0 < hz < 1e6):
+                raise UsageError(f"reconstruct: --smoothing: expected gcv, none or a cutoff in Hz (a "
+                                 f"positive number), found {args.smoothing!r}")
+            changes["smoothing"], changes["smoothing_cutoff_hz"] = "cutoff", hz
     if args.max_frames is not None:
         changes["max_frames"] = args.max_frames
     if args.max_detections is not None:

@@ -1,5 +1,6 @@
 """Batched triangulation: exact on noise-free views (projected by OpenCV), at the noise's Cramer-Rao level
-with noise, outlier views dropped, labelled detections grouped per (frame, label)."""
+with noise, outlier views dropped, labelled detections grouped per (frame, label). Each test runs on every
+implementation: the compiled kernels (numba; vectorised across points, or point by point) and numpy."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from mocap.reconstruct import triangulation as tri
 from mocap.reconstruct.triangulation import (
     to_dense,
     triangulate_dense,
@@ -16,6 +18,27 @@ from mocap.reconstruct.triangulation import (
 from mocap.synth.rig import make_rig
 
 VMIN, VMAX = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 2.0])
+HAS_NUMBA = tri._kernels() is not None
+BACKENDS = ["block", "point", "numpy"]
+
+
+def use_backend(monkeypatch, name):
+    """Select an implementation: the compiled block kernel, the compiled point-by-point one, or numpy.
+    Small thread tasks, so that the thread split is exercised too."""
+    if name == "numpy":
+        monkeypatch.setenv("MOCAP_NUMBA", "0")
+        return
+    if not HAS_NUMBA:
+        pytest.skip("numba is not installed: only the numpy implementation runs")
+    monkeypatch.setenv("MOCAP_NUMBA", "1")
+    monkeypatch.setattr(tri, "_ROWS_PER_TASK", 100)
+    monkeypatch.setattr(tri, "_vectorise", (lambda n, V: True) if name == "block" else (lambda n, V: False))
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request, monkeypatch):
+    use_backend(monkeypatch, request.param)
+    return request.param
 
 
 @pytest.fixture(scope="module")
@@ -39,10 +62,11 @@ def views(rig, uv):
     return xn
 
 
-def test_undistort_matches_opencv(rig):
+def test_undistort_matches_opencv(rig, backend):
     rng = np.random.default_rng(0)
-    xy = rng.uniform([0, 0], rig.sizes[0] - 1, (200, 2))
-    cam = rng.integers(0, rig.n_cameras, 200)
+    xy = rng.uniform([0, 0], rig.sizes[0] - 1, (2000, 2))
+    xy[:4] = [[0, 0], rig.sizes[0] - 1, [0, rig.sizes[0][1] - 1], [rig.sizes[0][0] - 1, 0]]  # corners
+    cam = rng.integers(0, rig.n_cameras, 2000)
     xn = undistort_detections(rig, cam, xy)
     for c in range(rig.n_cameras):  # back through cv2.projectPoints: the same pixels
         s = cam == c
@@ -51,7 +75,7 @@ def test_undistort_matches_opencv(rig):
         np.testing.assert_allclose(uv.reshape(-1, 2), xy[s], atol=1e-8)
 
 
-def test_exact_without_noise(rig):
+def test_exact_without_noise(rig, backend):
     rng = np.random.default_rng(1)
     X = rng.uniform(VMIN, VMAX, (500, 3))
     uv = cv_project(rig, X)
@@ -64,7 +88,7 @@ def test_exact_without_noise(rig):
     np.testing.assert_array_equal(r.used, seen)
 
 
-def test_noise_reaches_the_cramer_rao_bound(rig):
+def test_noise_reaches_the_cramer_rao_bound(rig, backend):
     rng = np.random.default_rng(2)
     n = 4000
     X = rng.uniform(VMIN, VMAX, (n, 3))
@@ -85,7 +109,7 @@ def test_noise_reaches_the_cramer_rao_bound(rig):
     assert abs(np.sqrt(np.mean(r.residual ** 2)) - expect) < 0.01
 
 
-def test_outlier_view_is_dropped(rig):
+def test_outlier_view_is_dropped(rig, backend):
     rng = np.random.default_rng(3)
     X = rng.uniform(VMIN, VMAX, (300, 3))
     uv = cv_project(rig, X) + rng.normal(0, 0.1, (300, rig.n_cameras, 2))
@@ -103,7 +127,7 @@ def test_outlier_view_is_dropped(rig):
     assert (r2.n_cameras == 3).all()
 
 
-def test_too_few_views_give_nan(rig):
+def test_too_few_views_give_nan(rig, backend):
     X = np.array([[0.1, 0.2, 1.0], [0.0, 0.0, 1.0]])
     uv = cv_project(rig, X)
     seen = np.zeros((2, rig.n_cameras), bool)
@@ -120,7 +144,7 @@ def test_to_dense_keeps_first():
     assert m.sum() == 3 and not m[2].any()
 
 
-def test_labelled_points(rig):
+def test_labelled_points(rig, backend):
     rng = np.random.default_rng(4)
     F, M = 5, 4
     X = rng.uniform(VMIN, VMAX, (F, M, 3))
@@ -144,3 +168,4 @@ def test_labelled_points(rig):
     np.testing.assert_array_equal(lab2, lab)
     np.testing.assert_array_equal(V2, V)
     np.testing.assert_allclose(res2.xyz, res.xyz, atol=1e-12)
+

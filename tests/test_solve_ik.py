@@ -74,7 +74,7 @@ def test_normal_equations_match_autodiff(priors):
     the whole cost (robust loss, rest prior, active soft limits, temporal prior)."""
     from mocap._jax import configure_jax
     from mocap.rotations import quat_from_rotvec
-    from mocap.solve.ik import IKOptions, JointLimits, _build, build_model
+    from mocap.solve.ik import IKOptions, JointLimits, _build, build_model, kernel_weights
 
     jax = configure_jax()
     import jax.numpy as jnp
@@ -86,13 +86,15 @@ def test_normal_equations_match_autodiff(priors):
 
     q = jnp.asarray(_project_to_channels(sk, np.asarray(q)[None])[0])
     t = jnp.asarray([[0.1, -0.2, 1.0]])
-    geom = (jnp.asarray(sk.offsets), jnp.asarray(off, dtype=float), jnp.asarray([0.5, 0.2]))
+    geom0 = (jnp.asarray(sk.offsets), jnp.asarray(off, dtype=float))
     obs = jnp.asarray(rng.normal(0, 0.3, (len(mj), 3)))
     w = jnp.asarray(rng.uniform(0.5, 2.0, len(mj)))
     if not priors:
         model = build_model(sk, mj, off)
         assert model.n_dofs == 3 + 3 + 3 + 2 + 1  # the marker-less tip has no parameter
-        b = _build(model, IKOptions(robust_scale=float("inf"), rest_prior=0.0), False)
+        opts = IKOptions(robust_scale=float("inf"), rest_prior=0.0)
+        b = _build(model, opts, False)
+        geom = geom0 + (jnp.asarray(kernel_weights(opts, smooth=False)),)
         cost, h, g, wq = jax.jit(b["normal_equations"])(q, t, obs, w, q, t, geom)
 
         def res(d):
@@ -108,7 +110,10 @@ def test_normal_equations_match_autodiff(priors):
     lim = JointLimits(("ZXY", "XYZ", "ZXY", "XYZ", "XYZ"), np.ones((5, 3)), np.full((5, 3), -0.05),
                       np.full((5, 3), 0.05))  # tight: several active
     model = build_model(sk, mj, off, limits=lim)
-    b = _build(model, IKOptions(robust_scale=0.05, rest_prior=0.3, limit_weight=0.5), True)
+    opts = IKOptions(robust_scale=0.05, rest_prior=0.3, limit_weight=0.5, smooth_weight=0.5,
+                     smooth_translation_weight=0.2)
+    b = _build(model, opts, True)
+    geom = geom0 + (jnp.asarray(kernel_weights(opts)),)
     qref = jnp.asarray(_project_to_channels(sk, quat_from_rotvec(rng.normal(0, 0.2, (1, 5, 3))))[0])
     tref = t + 0.05
     cost, h, g, wq = jax.jit(b["normal_equations"])(q, t, obs, w, qref, tref, geom)

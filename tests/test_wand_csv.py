@@ -4,25 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from camera_helpers import look_at_pose
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_synth_calibration_data import HI, LO, ring_rig
 
-from mocap.cameras import CameraRig
 from mocap.io.wand_csv import WandDetections, format_wand_csv, read_wand_csv, write_wand_csv
 from mocap.synth.calibration_data import wand_detections, wand_wave
-
-LO, HI = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.0])
-
-
-def ring_rig(n=3, size=(640, 360), f=330.0, radius=5.0):
-    """``n`` cameras on a ring 2.5 m high around the volume, aimed at its centre."""
-    az = 2 * np.pi * np.arange(n) / n + 0.3
-    poses = [look_at_pose((radius * np.cos(a), radius * np.sin(a), 2.5), (0, 0, 0.9)) for a in az]
-    K = [[[f, 0, (size[0] - 1) / 2], [0, f, (size[1] - 1) / 2], [0, 0, 1]]] * n
-    dist = [(-0.1 * (i % 2), 0.01, 0, 0, 0) for i in range(n)]
-    return CameraRig(tuple(f"cam{i + 1}" for i in range(n)), [size] * n, K, dist, [p[0] for p in poses],
-                     [p[1] for p in poses])
 
 
 def read_wand_csv_text(tmp_path, lines, names):

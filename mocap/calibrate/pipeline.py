@@ -37,6 +37,7 @@ class CalibrateOptions:
     robust_scale_sigma: float = 3.0  # where the robust loss bends in the weighted adjustment (sigmas)
     max_iterations: int = 100  # bundle adjustment function evaluations
     floor_in_adjustment: bool = False  # True: the floor board's corners also adjust the cameras
+    floor_board: str | None = None  # the board spec of the floor images when not the calibration board's
     k3_reach: float = 0.6  # fit k3 only for cameras whose points reach this fraction of the image radius
     wand_stride: int = 1  # use every n-th wand frame
     workers: int | None = None  # detection processes (default: the CPU count, at most 8)
@@ -61,6 +62,15 @@ class CalibrateOptions:
             raise UsageError(f"--robust-scale-px must be positive, not {self.robust_scale_px}")
         if not self.robust_scale_sigma > 0:
             raise UsageError(f"--robust-scale-sigma must be positive, not {self.robust_scale_sigma}")
+        if self.floor_board is not None:
+            from mocap.calibrate.boards import parse_board
+
+            if not isinstance(self.floor_board, str):
+                raise UsageError(f"--floor-board must be a board spec, not {self.floor_board!r}")
+            try:
+                parse_board(self.floor_board)
+            except ValueError as e:
+                raise UsageError(f"--floor-board: {e}") from None
 
 
 @dataclass
@@ -253,8 +263,11 @@ def calibrate(images_dir, board, *, floor_dir=None, wand=None, wand_spacing=None
         names = list(_read_intrinsics(intrinsics, []).names)
     floor_det = None
     if floor_dir is not None:
-        floor_det = detect_all(floor_dir, spec, workers=1, min_corners=opt.min_corners, max_blur=0,
-                               grazing=True)
+        floor_spec = _parse_board(opt.floor_board) if opt.floor_board is not None else spec
+        if floor_spec is None:
+            raise UsageError("--floor needs --board (or floor_board): the board lying on the floor")
+        floor_det = detect_all(floor_dir, floor_spec, workers=opt.workers, min_corners=opt.min_corners,
+                               max_blur=0, grazing=True)
     timings["detection"] = time.perf_counter() - t0
     return calibrate_views(det, spec, names=names, floor=floor_det, wand=wand, wand_spacing=wand_spacing,
                            intrinsics=intrinsics, intrinsics_only=intrinsics_only, options=opt,
@@ -266,7 +279,8 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
                     floor_board=None, _timings=None, _t0=None) -> CalibrationResult:
     """`calibrate` from board detections already made: ``det`` and ``floor`` map camera names to
     `mocap.calibrate.detect.CameraViews` (``floor``: the board lying on the floor); ``names``: the camera
-    order (default: det's). ``wand`` may also be a (frame, camera index, xy) tuple of arrays."""
+    order (default: det's). ``wand`` may also be a (frame, camera index, xy) tuple of arrays. ``floor_board``:
+    the spec of the board in ``floor`` (default ``options.floor_board``, else ``board``)."""
     from mocap import __version__
     from mocap.calibrate import bundle as _bundle
     from mocap.calibrate.bundle import BAProblem, BoardObs, WandObs, cam_vector
@@ -295,6 +309,8 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     # ---- intrinsics
     t = time.perf_counter()
     P = spec.object_points() if spec is not None else None
+    if floor_board is None:
+        floor_board = opt.floor_board
     floor_spec = _parse_board(floor_board) if floor_board is not None else spec
     P_floor = floor_spec.object_points() if floor_spec is not None else None
     sizes = np.zeros((C, 2), np.int64)
@@ -643,6 +659,7 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     if floor_names:
         T_fl = [rt_to_T(poses_f[pose_index[v], :3], poses_f[pose_index[v], 3:]) for v in floor_names]
         W, floor_report = _world_from_floors(T_fl, floor_spec)
+        floor_report["board"] = floor_spec.spec
         floor_report["images"] = {v[len(FLOOR_VIEW):]: floor_cams[v] for v in floor_names}
         ref = floor_names[0][len(FLOOR_VIEW):]
         if len(floor_names) == 1:

@@ -5,15 +5,17 @@
   by point reflection (``2 x[0] - x[k]``), so trends do not bend towards the last value.
 - ``slerp``: between the two neighbouring frames along the shortest arc, at constant angular speed.
 
-The spline's coefficients come from one tridiagonal solve over all channels at once (``solveh_banded``),
-and sampling is one sparse matrix (4 weights per output frame, shared by every channel) applied to them as
-they are laid out, (F, J * 4) and (F, P * 3): no loops over frames.
+The spline's coefficients come from tridiagonal solves (LAPACK ``dpttrs``, frames last) over chunks of
+channels, and sampling is one sparse matrix (4 weights per output frame, shared by every channel) applied
+to them laid out frames first, (F, J * 4) and (F, P * 3): no loops over frames; chunks of channels of the
+solve run on up to two threads.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from mocap.edit import _kernels as K
 from mocap.errors import UsageError
 from mocap.motion import Motion
 
@@ -39,31 +41,47 @@ def _cells(src: np.ndarray, n: int):
 _PAD = 24  # reflected frames at each end: the spline's end effects decay as 0.268^k, below 1e-13 here
 
 
-def _copy_rows(dst: np.ndarray, src: np.ndarray, block: int = 512) -> np.ndarray:
-    """``dst[:] = src`` in blocks of rows: between row-major and column-major layouts this is several
-    times faster than one strided copy."""
-    for r in range(0, src.shape[0], block):
-        dst[r:r + block] = src[r:r + block]
-    return dst
+_COLUMNS = 32  # channels per chunk of the spline solve (threads take chunks)
+
+
+def _tridiagonal(n: int):
+    """LDL^T factors (``dpttrf``) of the interpolating cubic B-spline's matrix tridiag(1, 4, 1) / 6."""
+    from scipy.linalg.lapack import dpttrf
+
+    d, e, info = dpttrf(np.full(n, 4.0 / 6.0), np.full(n - 1, 1.0 / 6.0))
+    if info != 0:  # cannot happen: the matrix is diagonally dominant
+        raise RuntimeError(f"dpttrf failed ({info})")
+    return d, e
 
 
 def spline_coefficients(x: np.ndarray):
-    """(coefficients (F + 2 pad, C), pad) of the interpolating cubic B-spline of frames x (F, C)."""
-    from scipy.linalg import solveh_banded
+    """(coefficients (F + 2 pad, C), pad) of the interpolating cubic B-spline of frames x (F, C).
+
+    Per chunk of channels (up to two threads): a blocked transpose to frames last (LAPACK's layout), the
+    point reflection of ``pad`` frames at both ends, one tridiagonal solve (``dpttrs``) in place, and a
+    blocked transpose back (sampling wants each frame's coefficients contiguous)."""
+    from scipy.linalg.lapack import dpttrs
 
     f, c = x.shape
     pad = min(_PAD, f - 1)
     n = f + 2 * pad
-    xp = np.empty((n, c), order="F")  # LAPACK's layout: the solve then works in place
-    _copy_rows(xp[pad:pad + f], x)
-    if pad:
-        xp[:pad] = 2.0 * x[:1] - x[pad:0:-1]
-        xp[pad + f:] = 2.0 * x[-1:] - x[-2:-pad - 2:-1]
-    band = np.empty((2, n))
-    band[0] = 1.0 / 6.0
-    band[1] = 4.0 / 6.0
-    coef = solveh_banded(band, xp, check_finite=False, overwrite_b=True)
-    return _copy_rows(np.empty((n, c)), coef), pad  # sampling wants the frames' rows contiguous
+    d, e = _tridiagonal(n)
+    coef = np.empty((n, c))
+
+    def work(a):
+        cols = slice(a, min(a + _COLUMNS, c))
+        xt = np.empty((cols.stop - a, n))  # (channels, frames): Fortran order (frames, channels) for LAPACK
+        K.transpose(x[:, cols], xt[:, pad:pad + f])
+        if pad:
+            xt[:, :pad] = 2.0 * xt[:, pad:pad + 1] - xt[:, 2 * pad:pad:-1]
+            xt[:, pad + f:] = 2.0 * xt[:, pad + f - 1:pad + f] - xt[:, pad + f - 2:f - 2:-1]
+        sol, info = dpttrs(d, e, xt.T, overwrite_b=True)
+        if info != 0:
+            raise RuntimeError(f"dpttrs failed ({info})")
+        K.transpose(sol.T, coef[:, cols])
+
+    K.parallel_map(work, range(0, c, _COLUMNS))
+    return coef, pad
 
 
 def cubic_matrix(src: np.ndarray, n: int):

@@ -73,10 +73,16 @@ _FFT_MIN = 1024  # frames from which the zero-phase filters run as a product in 
 
 
 def butterworth_pad(fps: float, cutoff: float, order: int) -> int:
-    """Samples of odd reflection at each end for the Butterworth: about 30 time constants of the filter's
-    slowest pole (3 order fps / cutoff samples; at least scipy's default), so the start-up transient of a
-    trend dies out (to about 1e-13) before the signal begins."""
-    return max(3 * (2 * ((order + 1) // 2) + 1), int(math.ceil(3.0 * order * fps / cutoff)))
+    """Samples of odd reflection at each end for the Butterworth: enough for the filter's slowest digital
+    pole to decay below 1e-14 (and at least 3 order fps / cutoff samples and scipy's default), so the
+    start-up transient of a trend dies out before the signal begins. Near the Nyquist frequency the poles
+    approach -1 and this is longer than the analog time constants suggest."""
+    from scipy.signal import butter
+
+    _, poles, _ = butter(order, cutoff, fs=fps, output="zpk")
+    slowest = float(np.abs(poles).max())
+    decay = math.ceil(math.log(1e-14) / math.log(slowest)) if 0 < slowest < 1 else 0
+    return max(3 * (2 * ((order + 1) // 2) + 1), int(math.ceil(3.0 * order * fps / cutoff)), decay)
 
 
 def butterworth_gain2(n_fft: int, fps: float, cutoff: float, order: int) -> np.ndarray:
@@ -103,17 +109,20 @@ def zero_phase_fft(x: np.ndarray, pad: int, gain) -> np.ndarray:
     rows = x.reshape(-1, n)
     n_fft = scipy.fft.next_fast_len(n + 2 * pad + 2, real=True)
     buf = np.empty((rows.shape[0], n_fft))
-    buf[:, pad:pad + n] = rows
-    buf[:, :pad] = 2.0 * rows[:, :1] - rows[:, pad:0:-1]
-    buf[:, pad + n:n + 2 * pad] = 2.0 * rows[:, -1:] - rows[:, -2:-pad - 2:-1]
+    base = rows[:, :1].copy()  # filtered relative to the first value: less rounding, a constant stays exact
+    np.subtract(rows, base, out=buf[:, pad:pad + n])
+    mid = buf[:, pad:pad + n]
+    buf[:, :pad] = -mid[:, pad:0:-1]
+    buf[:, pad + n:n + 2 * pad] = 2.0 * mid[:, -1:] - mid[:, -2:-pad - 2:-1]
     fill = n + 2 * pad
     half = fill + (n_fft - fill) // 2
     buf[:, fill:half] = buf[:, fill - 1:fill]  # after the right end: its last value
     buf[:, half:] = buf[:, :1]  # before the left end (circularly): its first value
     spec = scipy.fft.rfft(buf, axis=-1, overwrite_x=True)
     spec *= gain(n_fft)
-    y = scipy.fft.irfft(spec, n_fft, axis=-1, overwrite_x=True)
-    return y[:, pad:pad + n].reshape(x.shape)
+    y = scipy.fft.irfft(spec, n_fft, axis=-1, overwrite_x=True)[:, pad:pad + n]
+    y += base
+    return y.reshape(x.shape)
 
 
 def butterworth(x: np.ndarray, fps: float, cutoff: float, order: int = 4) -> np.ndarray:
@@ -263,6 +272,61 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
     return _unflat(_window_median(flat, w), rows, stride, n)
 
 
+# Knuth's 9-comparator sorting network for 5 values (3 for 3 values).
+_SORT_NETWORK = {3: ((0, 1), (1, 2), (0, 1)),
+                 5: ((0, 1), (3, 4), (2, 4), (2, 3), (0, 3), (0, 2), (1, 4), (1, 3), (1, 2))}
+
+
+def _despike_sorted(flat: np.ndarray, w: int, threshold: float) -> np.ndarray:
+    """The Hampel filter for windows of 3 or 5, fused in cache-sized pieces: for each window start i the
+    window's values sorted by a sorting network; the median is the middle one, and the median absolute
+    deviation follows from the sorted values without a second selection (the deviations of the sorted
+    values below and above the median are each sorted: for 5, the third smallest of {0, s2 - s1, s2 - s0,
+    s3 - s2, s4 - s2} is min(max(s2 - s1, s3 - s2), min(s2 - s0, s4 - s2))). Returns the output for the
+    centre sample ``flat[i + w // 2]`` of every window."""
+    h = w // 2
+    m = flat.size - w + 1
+    out = np.empty(m)
+    piece = 16384
+    bufs = np.empty((w + 1, piece))
+    a_, b_ = np.empty(piece), np.empty(piece)
+    scale = threshold * 1.4826
+    for s in range(0, m, piece):
+        e = min(m, s + piece)
+        k = e - s
+        v = [bufs[j, :k] for j in range(w)]
+        for j in range(w):
+            np.copyto(v[j], flat[s + j:e + j])
+        tmp = bufs[w, :k]
+        for i, j in _SORT_NETWORK[w]:
+            np.minimum(v[i], v[j], out=tmp)
+            np.maximum(v[i], v[j], out=v[j])
+            v[i], tmp = tmp, v[i]
+        med = v[h]
+        a, b = a_[:k], b_[:k]
+        if w == 5:
+            np.subtract(med, v[1], out=a)
+            np.subtract(v[3], med, out=b)
+            np.maximum(a, b, out=a)
+            np.subtract(med, v[0], out=b)
+            np.subtract(v[4], med, out=tmp)
+            np.minimum(b, tmp, out=b)
+            np.minimum(a, b, out=a)  # the median absolute deviation
+        else:
+            np.subtract(med, v[0], out=a)
+            np.subtract(v[2], med, out=b)
+            np.minimum(a, b, out=a)
+        a *= scale
+        centre = flat[s + h:e + h]
+        np.subtract(centre, med, out=b)
+        np.abs(b, out=b)  # the deviation of the sample from the median
+        spike = (b > a) & (b > 0)
+        dst = out[s:e]
+        np.copyto(dst, centre)
+        np.copyto(dst, med, where=spike)
+    return out
+
+
 def despike(x: np.ndarray, window: int = 5, threshold: float = 3.0) -> np.ndarray:
     """Rows of ``x`` (..., F) with spikes replaced by the running median (a Hampel filter): a sample is a
     spike when it is further from the median of its window than ``threshold`` times 1.4826 x the median
@@ -271,6 +335,8 @@ def despike(x: np.ndarray, window: int = 5, threshold: float = 3.0) -> np.ndarra
     h, w, flat, rows, stride = _windows(x, window)
     if h <= 0:
         return x.copy()
+    if threshold > 0 and w in _SORT_NETWORK:
+        return _unflat(_despike_sorted(flat, w, threshold), rows, stride, n)
     if w > 15:
         med = running_median(x, window)
         med_flat = np.zeros(flat.size)

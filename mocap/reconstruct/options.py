@@ -7,7 +7,9 @@ from dataclasses import dataclass
 
 from mocap.errors import UsageError
 
-__all__ = ["ReconstructOptions"]
+__all__ = ["ReconstructOptions", "SMOOTHING"]
+
+SMOOTHING = ("gcv", "cutoff", "none")
 
 
 @dataclass(frozen=True)
@@ -26,6 +28,12 @@ class ReconstructOptions:
     labelled_min_cameras: cameras a labelled point needs;
     max_spline_gap: longest gap (frames) filled by a cubic spline; max_rigid_gap: longest gap filled from
     the other markers of its segment (0: the gap filler's default); fill_gaps: fill gaps at all;
+    smoothing: temporal smoothing of the labelled trajectories before gap filling
+    (`mocap.reconstruct.smoothing`): "gcv" (each run of measured samples and axis with the level chosen
+    by generalised cross-validation), "cutoff" (one fixed cutoff, ``smoothing_cutoff_hz``) or "none";
+    smoothing_order: difference order of the penalty (4, measured best on walk and jumping-jacks; 3:
+    Woltring's quintic; 2: a cubic spline's);
+    smoothing_min_run: runs shorter than this (frames) are left unsmoothed;
     max_frames: the most frames (last frame index + 1) accepted, and max_detections_per_frame the most
     detections in one frame (all cameras): both are checked before anything is allocated, so a lying
     frame index (10^12) fails at once instead of allocating terabytes."""
@@ -42,6 +50,10 @@ class ReconstructOptions:
     max_spline_gap: int = 10
     max_rigid_gap: int = 0
     fill_gaps: bool = True
+    smoothing: str = "gcv"
+    smoothing_cutoff_hz: float = 15.0
+    smoothing_order: int = 4
+    smoothing_min_run: int = 10
     max_frames: int = 10_000_000
     max_detections_per_frame: int = 10_000
 
@@ -65,6 +77,15 @@ class ReconstructOptions:
             raise UsageError(f"max_spline_gap must be >= 0 frames, not {self.max_spline_gap}")
         if self.max_rigid_gap < 0:
             raise UsageError(f"max_rigid_gap must be >= 0 frames, not {self.max_rigid_gap}")
+        if self.smoothing not in SMOOTHING:
+            raise UsageError(f"smoothing must be one of {', '.join(SMOOTHING)}, not {self.smoothing!r}")
+        if not (isinstance(self.smoothing_cutoff_hz, int | float) and 0 < self.smoothing_cutoff_hz < 1e6):
+            raise UsageError(f"smoothing_cutoff_hz must be a positive frequency (Hz), not "
+                             f"{self.smoothing_cutoff_hz!r}")
+        if not 1 <= self.smoothing_order <= 4:
+            raise UsageError(f"smoothing_order must be between 1 and 4, not {self.smoothing_order}")
+        if not 3 <= self.smoothing_min_run <= 1_000_000:
+            raise UsageError(f"smoothing_min_run must be at least 3 frames, not {self.smoothing_min_run}")
         for name in ("max_frames", "max_detections_per_frame"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

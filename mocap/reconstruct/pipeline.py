@@ -30,12 +30,15 @@ __all__ = ["ReconstructionResult", "PointsResult", "reconstruct", "reconstruct_p
 class ReconstructionResult:
     """markers: labelled (the marker set's names, else M001...) trajectories, metres, Z-up, ``filled``
     set where gaps were filled, ``residuals`` (metres) where reconstructed; report: JSON-serialisable
-    summary; timings: seconds per step; points: the per-frame 3D points (`Points3D`)."""
+    summary; timings: seconds per step; points: the per-frame 3D points (`Points3D`); unsmoothed: the
+    labelled trajectories before temporal smoothing and gap filling (the per-frame triangulation's
+    samples; None when smoothing is off, then ``markers`` holds them)."""
 
     markers: Markers
     report: dict
     timings: dict
     points: Points3D | None = field(default=None)
+    unsmoothed: Markers | None = field(default=None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,7 +219,8 @@ def reconstruct(detections: Detections, rig: CameraRig, rate, *, markerset=None,
                 options: ReconstructOptions | None = None, source=None) -> ReconstructionResult:
     """Labelled 3D marker trajectories from 2D ``detections`` seen by the calibrated ``rig`` at ``rate``
     Hz. With ``markerset`` and ``skeleton`` the trajectories are labelled with the set's names, else
-    named M001...; labelled detections skip correspondence, tracking and labelling. Gaps up to
+    named M001...; labelled detections skip correspondence, tracking and labelling. Each run of measured
+    samples is smoothed in time (``options.smoothing``, `mocap.reconstruct.smoothing`), then gaps up to
     ``options.max_spline_gap`` frames are filled (flagged in ``Markers.filled``). ``source``: the file
     the detections came from, named when they exceed ``options.max_frames`` or
     ``options.max_detections_per_frame`` (checked first, before any allocation)."""
@@ -250,6 +254,16 @@ def reconstruct(detections: Detections, rig: CameraRig, rate, *, markerset=None,
             timings["labelling"] = time.perf_counter() - t
             info["labelling"] = linfo
     markers = _attach_residuals(markers, points, pr.residual_m)
+    unsmoothed = None
+    if opt.smoothing != "none":
+        from mocap.reconstruct.smoothing import smooth_markers
+
+        t = time.perf_counter()
+        unsmoothed = markers
+        markers, info["smoothing"] = smooth_markers(markers, method=opt.smoothing,
+                                                    cutoff_hz=opt.smoothing_cutoff_hz,
+                                                    order=opt.smoothing_order, min_run=opt.smoothing_min_run)
+        timings["smoothing"] = time.perf_counter() - t
     if opt.fill_gaps:
         t = time.perf_counter()
         try:
@@ -265,7 +279,7 @@ def reconstruct(detections: Detections, rig: CameraRig, rate, *, markerset=None,
     timings["report"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
     report["timings_s"] = {k: float(v) for k, v in timings.items()}
-    return ReconstructionResult(markers, report, timings, points)
+    return ReconstructionResult(markers, report, timings, points, unsmoothed)
 
 
 # -------------------------------------------------------------------------------------------------- session
@@ -314,7 +328,8 @@ def session_options(ins: dict) -> ReconstructOptions:
             raise FormatError(str(ins["path"]), f"[reconstruct] {k}: unknown setting "
                               f"(expected one of {', '.join(sorted(fields))})")
         default = fields[k].default
-        ok = (isinstance(v, bool) if isinstance(default, bool) else
+        ok = (isinstance(v, str) if isinstance(default, str) else
+              isinstance(v, bool) if isinstance(default, bool) else
               isinstance(v, int | float) and not isinstance(v, bool) if isinstance(default, float) else
               isinstance(v, int) and not isinstance(v, bool))
         if not ok:

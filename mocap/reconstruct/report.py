@@ -38,7 +38,7 @@ def _stats(a) -> dict:
 
 def build_report(detections, rig, rate, pr, markers, info: dict, options) -> dict:
     """Counts and quality figures of a reconstruction: detections, points and markers per frame, residuals
-    per camera (px), gaps filled, labelling confidence, ghosts rejected."""
+    per camera (px), smoothing, gaps filled, labelling confidence, ghosts rejected."""
     pts = pr.points
     F = pts.n_frames
     per_frame = np.bincount(pts.frame, minlength=F) if F else np.zeros(0, np.int64)
@@ -84,6 +84,8 @@ def build_report(detections, rig, rate, pr, markers, info: dict, options) -> dic
         report["labelling"] = info["labelling"]
     if "trajectories" in info:
         report["trajectories"] = info["trajectories"]
+    if "smoothing" in info:
+        report["smoothing"] = info["smoothing"]
     if "gap_filling" in info:
         report["gaps_filled"]["note"] = info["gap_filling"]
     return _jsonable(report)
@@ -106,6 +108,15 @@ def format_report(report: dict) -> str:
         f"ghosts     {g['detections_unused']} detections unused, {g['points_rejected']} points rejected, "
         f"{g['points_not_in_trajectories']} points left out of trajectories",
     ]
+    sm = report.get("smoothing")
+    if isinstance(sm, dict):
+        fc = sm.get("cutoff_hz")
+        cut = (f"cutoff {fc:g} Hz" if isinstance(fc, int | float) else
+               f"cutoff median {_num(fc.get('median'))} Hz (10-90 %: {_num(fc.get('p10'))}-"
+               f"{_num(fc.get('p90'))} Hz)" if isinstance(fc, dict) else "")
+        lines.insert(3, f"smoothing  {sm['method']} (order {sm['order']}): {sm['runs']} runs, "
+                        f"{sm['samples']} samples, {cut}, RMS change {_num(sm.get('rms_change_mm'), 3)} mm; "
+                        f"{sm['samples_left']} samples in short runs left")
     lab = report.get("labelling")
     if isinstance(lab, dict):
         conf = lab.get("confidence")

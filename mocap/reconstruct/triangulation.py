@@ -14,6 +14,7 @@ per-operation overhead of ~100 small array operations per batch). ``MOCAP_NUMBA=
 
 from __future__ import annotations
 
+import importlib
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ def _kernels():
         return None
     if _KERNELS is None:
         try:
-            from mocap.reconstruct import _triangulation_kernels as k
+            k = importlib.import_module("mocap.reconstruct._triangulation_kernels")
         except ImportError:
             k = False
         _KERNELS = k
@@ -54,22 +55,22 @@ def _n_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _parallel(fn, n: int, *args):
+def _parallel(fn, n: int, *args) -> int:
     """fn(*args, lo, hi) over [0, n) in tasks of about `_ROWS_PER_TASK` rows, spread over the cores by a
-    thread pool (the kernels release the GIL); small inputs in this thread."""
+    thread pool (the kernels release the GIL); small inputs in this thread. Returns the first non-zero
+    status of the tasks (a kernel's 1 + bad row), else 0."""
     global _POOL
     workers = _n_threads()
     tasks = -(-n // _ROWS_PER_TASK)
     if workers == 1 or tasks <= 1:
-        fn(*args, 0, n)
-        return
+        return int(fn(*args, 0, n))
     tasks = max(tasks, 2 * workers)  # several tasks per worker: a core that another process slows takes fewer
     bounds = np.linspace(0, n, tasks + 1).astype(np.int64)
     if _POOL is None or _POOL[0] != workers:
         _POOL = (workers, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mocap-tri"))
     futures = [_POOL[1].submit(fn, *args, int(bounds[i]), int(bounds[i + 1])) for i in range(tasks)]
-    for f in futures:
-        f.result()
+    status = [int(f.result()) for f in futures]
+    return next((s for s in status if s), 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,19 +97,27 @@ def camera_offsets(camera: np.ndarray, n_cameras: int):
 
 def undistort_detections(rig: CameraRig, camera, xy) -> np.ndarray:
     """(N, 2) undistorted normalised coordinates of raw pixels ``xy`` (N, 2) seen by cameras ``camera``
-    (N,): the camera model's Newton inverse. Compiled: per detection until a step is below 1e-8 (the error
-    is then ~1e-16), at most 20 steps; numpy: 3 steps, then 12 for the few points not yet within 1e-6 px."""
+    (N,): the camera model's Newton inverse. Compiled: 3 steps (vectorised), then more for the few whose
+    last step was not below 1e-8 (the error is then ~1e-16), at most 20; numpy: 3 steps, then 12 for the
+    few points not yet within 1e-6 px."""
     camera = np.asarray(camera, np.int64)
     xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    if camera.shape[0] != xy.shape[0]:
+        raise ValueError(f"{camera.shape[0]} cameras for {xy.shape[0]} detections")
     kern = _kernels()
     if kern is not None:
         xy = np.ascontiguousarray(xy)
         camera = np.ascontiguousarray(camera)
-        if camera.size and (camera.min() < 0 or camera.max() >= rig.n_cameras):
-            raise IndexError(f"camera index out of range 0..{rig.n_cameras - 1}")
         out = np.empty_like(xy)
-        _parallel(kern.undistort_rows, xy.shape[0], xy, camera, _cams_for(rig).par, out, 1e-8, 20)
+        bad = _parallel(kern.undistort_rows, xy.shape[0], xy, camera, _cams_for(rig).par, out, 1e-8, 20)
+        if bad:
+            raise IndexError(f"detection {bad - 1}: camera index {camera[bad - 1]} out of range "
+                             f"0..{rig.n_cameras - 1}")
         return out
+    bad = np.flatnonzero((camera < 0) | (camera >= rig.n_cameras))
+    if bad.size:
+        raise IndexError(f"detection {bad[0]}: camera index {camera[bad[0]]} out of range "
+                         f"0..{rig.n_cameras - 1}")
     out = np.empty_like(xy)
     order, off = camera_offsets(camera, rig.n_cameras)
     for c in range(rig.n_cameras):  # a loop over cameras, each vectorised
@@ -253,23 +262,41 @@ def reprojection_errors(cams: _Cams, X, xy) -> np.ndarray:
 _CHUNK = 8192  # points per numpy batch: the (P, C) temporaries then stay in the CPU caches
 
 
-def _compiled(kern, cams: _Cams, xn, xy, V, iterations, outlier_px, min_cameras, max_drops):
+def _vectorise(n_views: int, V) -> bool:
+    """Whether the block kernel (vectorised across points, every camera of every point) beats the one
+    that goes point by point (only their views): where at least a fifth of the (point, camera) slots are
+    views (measured: 1.6x faster at 5 views of 8 cameras)."""
+    return n_views >= 0.2 * V.size
+
+
+def _compiled(kern, cams: _Cams, xn, xy, V, iterations, outlier_px, min_cameras, max_drops, n_views=None):
     """The compiled kernel over views ``V`` (P, C) (rows of the flat xn (N, 2) and xy (N, 2), -1: not
-    seen), on all cores."""
+    seen), on all cores: (`TriangulationResult`, views (P, C): V where used, else -1). ``xn`` None: the
+    views are undistorted inside the kernel (only where `_vectorise` holds)."""
     V = np.ascontiguousarray(V, np.int64)
     P, C = V.shape
-    xn = np.ascontiguousarray(xn, np.float64).reshape(-1, 2)
+    if n_views is None:
+        n_views = np.count_nonzero(V >= 0)
     xy = np.ascontiguousarray(xy, np.float64).reshape(-1, 2)
-    if V.size and V.max() >= min(xn.shape[0], xy.shape[0]):
-        raise IndexError("view row out of range")
+    if xn is None:
+        if not _vectorise(n_views, V):
+            raise ValueError("undistorted views are needed where the kernel goes point by point")
+        xn = np.empty((0, 2))
+    else:
+        xn = np.ascontiguousarray(xn, np.float64).reshape(-1, 2)
+    fn = kern.triangulate_block_rows if _vectorise(n_views, V) else kern.triangulate_rows
     X = np.empty((P, 3))
     residual = np.empty(P)
     ncam = np.empty(P, np.int64)
     used = np.empty((P, C), bool)
     error = np.empty((P, C))
-    _parallel(kern.triangulate_rows, P, xn, xy, V, cams.R, cams.t, cams.par, int(iterations),
-              float(outlier_px), int(min_cameras), int(max_drops), X, residual, ncam, used, error)
-    return TriangulationResult(X, residual, ncam, used, error)
+    views = np.empty((P, C), np.int64)
+    bad = _parallel(fn, P, xn, xy, V, cams.R, cams.t, cams.par, int(iterations), float(outlier_px),
+                    int(min_cameras), int(max_drops), X, residual, ncam, used, error, views)
+    if bad:
+        n = xy.shape[0] if xn.shape[0] == 0 else min(xn.shape[0], xy.shape[0])
+        raise IndexError(f"point {bad - 1}: a view's row is beyond the {n} detections")
+    return TriangulationResult(X, residual, ncam, used, error), views
 
 
 def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1, outlier_px: float = 2.0,
@@ -295,7 +322,7 @@ def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1,
             xy = cams.pixels(np.where(seen, xn[..., 0], 0.0), np.where(seen, xn[..., 1], 0.0))
         V = np.where(seen, np.arange(P * C, dtype=np.int64).reshape(P, C), -1)
         return _compiled(kern, cams, xn.reshape(P * C, 2), np.asarray(xy, np.float64).reshape(P * C, 2), V,
-                         iterations, outlier_px, min_cameras, max_drops)
+                         iterations, outlier_px, min_cameras, max_drops, np.count_nonzero(seen))[0]
     if P > chunk:
         parts = [triangulate_dense(rig, xn[s:s + chunk], seen[s:s + chunk],
                                    xy=None if xy is None else xy[s:s + chunk], iterations=iterations,
@@ -320,7 +347,8 @@ def triangulate_dense(rig: CameraRig, xn, seen, *, xy=None, iterations: int = 1,
             break
         used[bad, worst[bad]] = False
         w = used[bad].astype(np.float64)
-        Xb = _gauss_newton(cams, xn[bad], w, _linear(cams, xn[bad], w), iterations)
+        xb = np.where(used[bad][..., None], xn[bad], 0.0)  # a dropped view adds nothing, even a NaN
+        Xb = _gauss_newton(cams, xb, w, _linear(cams, xb, w), iterations)
         X[bad] = Xb
         err[bad] = reprojection_errors(cams, Xb, xy[bad])
     ncam = used.sum(axis=1)
@@ -349,10 +377,17 @@ def to_dense(point, camera, values, n_points: int, n_cameras: int):
     return out.reshape((n_points, n_cameras) + values.shape[1:]), mask.reshape(n_points, n_cameras)
 
 
+def _out_of_range(n, frame, camera, label, n_frames, n_labels, n_cameras):
+    raise IndexError(f"detection {n}: frame {frame[n]}, label {label[n]} or camera {camera[n]} out of range "
+                     f"(frames 0..{n_frames - 1}, labels 0..{n_labels - 1}, cameras 0..{n_cameras - 1})")
+
+
 def triangulate_labelled(rig: CameraRig, frame, camera, label, xy, xn, n_frames: int, n_labels: int, *,
                          min_cameras: int = 2, outlier_px: float = 1.0, iterations: int = 1):
     """Triangulate labelled detections: one point per (frame, label) seen by at least ``min_cameras``
     cameras (a second detection of a label in one camera and frame is ignored; label -1 is skipped).
+    ``xy`` (N, 2) raw pixels; ``xn`` (N, 2) their `undistort_detections`, or None to have them undistorted
+    here (fused into the triangulation kernel where it is compiled: the fastest way from raw pixels).
 
     Returns (frame (P,), label (P,), `TriangulationResult`, views (P, C) detection rows, -1 where none),
     points sorted by frame then label."""
@@ -360,28 +395,49 @@ def triangulate_labelled(rig: CameraRig, frame, camera, label, xy, xn, n_frames:
     label = np.asarray(label, np.int64)
     camera = np.asarray(camera, np.int64)
     C = rig.n_cameras
+    min_cameras = max(2, int(min_cameras))
+    kern = _kernels()
+    dense = n_frames * n_labels <= 4 * max(int(np.count_nonzero(label >= 0)), 1) + 1024
+    if kern is not None and dense:  # one pass to the (frame, label) table, one over it; then the kernel
+        if not frame.shape == camera.shape == label.shape:
+            raise ValueError(f"frame, camera and label differ in length: {frame.shape[0]}, "
+                             f"{camera.shape[0]}, {label.shape[0]}")
+        uk, V, n_views, bad = kern.label_table(np.ascontiguousarray(frame), np.ascontiguousarray(camera),
+                                               np.ascontiguousarray(label), int(n_frames), int(n_labels), C,
+                                               min_cameras, np.empty(n_frames * n_labels * C, np.int64))
+        if bad:
+            _out_of_range(bad - 1, frame, camera, label, n_frames, n_labels, C)
+        if xn is None and not _vectorise(n_views, V):
+            xn = undistort_detections(rig, camera, xy)
+        res, views = _compiled(kern, _cams_for(rig), xn, xy, V, iterations, outlier_px, min_cameras, 2,
+                               n_views)
+        return uk // n_labels, uk % n_labels, res, views
+    if xn is None:
+        xn = undistort_detections(rig, camera, xy)
     rows = np.flatnonzero(label >= 0)
+    bad = rows[(frame[rows] < 0) | (frame[rows] >= n_frames) | (label[rows] >= n_labels) | (camera[rows] < 0)
+               | (camera[rows] >= C)]
+    if bad.size:
+        _out_of_range(bad[0], frame, camera, label, n_frames, n_labels, C)
     key = frame[rows] * n_labels + label[rows]
-    if n_frames * n_labels <= 4 * max(rows.size, 1) + 1024:  # a dense (frame, label) table: no sorting
+    if dense:  # a dense (frame, label) table: no sorting
         slot = key * C + camera[rows]
         table = np.full(n_frames * n_labels * C, -1, np.int64)
         table[slot[::-1]] = rows[::-1]  # the first row of a (frame, label, camera) wins
         V = table.reshape(-1, C)
-        uk = np.flatnonzero((V >= 0).sum(axis=1) >= max(2, min_cameras))
+        uk = np.flatnonzero((V >= 0).sum(axis=1) >= min_cameras)
         V = V[uk]
         seen = V >= 0
     else:
         uk, inv = np.unique(key, return_inverse=True)
         V, seen = to_dense(inv, camera[rows], rows, uk.size, C)
-        ok = seen.sum(axis=1) >= max(2, min_cameras)
+        ok = seen.sum(axis=1) >= min_cameras
         V, seen, uk = V[ok], seen[ok], uk[ok]
         V = np.where(seen, V, -1)
-    kern = _kernels()
     if kern is not None:  # the kernel reads the views' rows itself: no (P, C, 2) copies
-        res = _compiled(kern, _cams_for(rig), xn, xy, np.where(seen, V, -1), iterations, outlier_px,
-                        max(2, int(min_cameras)), 2)
-    else:
-        Vi = np.maximum(V, 0)
-        res = triangulate_dense(rig, np.asarray(xn)[Vi], seen, xy=np.asarray(xy)[Vi], iterations=iterations,
-                                outlier_px=outlier_px, min_cameras=min_cameras)
+        res, views = _compiled(kern, _cams_for(rig), xn, xy, V, iterations, outlier_px, min_cameras, 2)
+        return uk // n_labels, uk % n_labels, res, views
+    Vi = np.maximum(V, 0)
+    res = triangulate_dense(rig, np.asarray(xn)[Vi], seen, xy=np.asarray(xy)[Vi], iterations=iterations,
+                            outlier_px=outlier_px, min_cameras=min_cameras)
     return uk // n_labels, uk % n_labels, res, np.where(res.used, V, -1)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from mocap.rotations._backend import asarray, cummax, namespace, wrap_angle
-from mocap.rotations.euler import GIMBAL_EPS, _elementary, _from_euler, _to_euler, parse_seq
+from mocap.rotations.euler import GIMBAL_EPS, _elementary, _from_euler, parse_seq, quat_to_euler
 from mocap.rotations.quaternion import _conj, _mul
 
 __all__ = ["quat_continuous", "euler_continuous", "quat_to_euler_continuous"]
@@ -133,9 +133,4 @@ def euler_continuous(angles, seq, axis=0, degrees=False):
 def quat_to_euler_continuous(q, seq, axis=0, degrees=False):
     """Continuous Euler triples (..., 3) of quaternions (..., 4) over frames along ``axis``:
     ``euler_continuous(quat_to_euler(q, seq, degrees), seq, axis, degrees)``."""
-    axes, intrinsic = parse_seq(seq)
-    xp = namespace(q)
-    angles = _to_euler(asarray(q, xp), axes, intrinsic, xp)
-    if degrees:
-        angles = angles * (180.0 / np.pi)
-    return euler_continuous(angles, seq, axis=axis, degrees=degrees)
+    return euler_continuous(quat_to_euler(q, seq, degrees), seq, axis=axis, degrees=degrees)

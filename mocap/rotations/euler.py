@@ -203,12 +203,8 @@ def quat_to_euler(q, seq, degrees=False):
 
 def euler_to_matrix(angles, seq, degrees=False):
     """Rotation matrices (..., 3, 3) of Euler angles (..., 3) in sequence ``seq``."""
-    axes, intrinsic = parse_seq(seq)
-    xp = namespace(angles)
-    angles = asarray(angles, xp)
-    if degrees:
-        angles = angles * (np.pi / 180.0)
-    return _to_matrix(_from_euler(angles, axes, intrinsic, xp), xp)
+    q = quat_from_euler(angles, seq, degrees)
+    return _to_matrix(q, namespace(q))
 
 
 def matrix_to_euler(m, seq, degrees=False):

@@ -45,16 +45,16 @@ def svd_rotation(S):
     cross-covariances ``S = sum w a y^T`` (..., 3, 3), by SVD; the sign of the smallest singular direction
     is flipped where the unconstrained optimum is a reflection. S = 0 gives the identity."""
     xp = namespace(S)
-    return _svd_rotation(asarray(S, xp), xp)[0]
+    return _svd_rotation(asarray(S, xp), xp)
 
 
-def _svd_rotation(S, xp):
-    """(R, tr(R S)) of `svd_rotation`."""
+def _svd_rotation(S, xp, trace: bool = False):
+    """The rotation of `svd_rotation`, with tr(R S) when ``trace``."""
     u, sv, vt = xp.linalg.svd(S)
-    d = xp.where(xp.linalg.det(u) * xp.linalg.det(vt) < 0, -1.0, 1.0)
-    dd = xp.stack([xp.ones_like(d), xp.ones_like(d), d], axis=-1)
-    ud = u * dd[..., None, :]  # U D (flips U's last column where needed)
-    return xp.swapaxes(xp.matmul(ud, vt), -1, -2), xp.sum(sv * dd, axis=-1)
+    d = xp.sign(xp.linalg.det(xp.matmul(u, vt)))  # -1 where U V^T is a reflection: flip U's last column
+    ud = xp.concatenate([u[..., :2], u[..., 2:] * d[..., None, None]], axis=-1)
+    R = xp.matmul(ud, vt).swapaxes(-1, -2)
+    return (R, sv[..., 0] + sv[..., 1] + d * sv[..., 2]) if trace else R
 
 
 def rigid_fit(src, dst, weights=None, *, scale: bool = False, rotation=None) -> RigidFit:
@@ -72,36 +72,44 @@ def rigid_fit(src, dst, weights=None, *, scale: bool = False, rotation=None) -> 
     a, y = asarray(src, xp), asarray(dst, xp)
     if a.ndim < 2 or y.ndim < 2 or a.shape[-1] != 3 or y.shape[-1] != 3:
         raise ValueError(f"points must be (..., K, 3), not {tuple(a.shape)} and {tuple(y.shape)}")
-    shape = np.broadcast_shapes(a.shape, y.shape)
-    a, y = xp.broadcast_to(a, shape), xp.broadcast_to(y, shape)
+    shape = a.shape
+    if a.shape != y.shape:
+        shape = np.broadcast_shapes(a.shape, y.shape)
+        a, y = xp.broadcast_to(a, shape), xp.broadcast_to(y, shape)
     if weights is None:
         w = None
         wsum = xp.full(shape[:-2], float(shape[-2]), dtype=a.dtype)
-        ca, cy = xp.mean(a, axis=-2), xp.mean(y, axis=-2)
+        ws = wsum
+        ca, cy = a.mean(axis=-2), y.mean(axis=-2)
     else:
-        w = xp.broadcast_to(asarray(weights, xp), shape[:-1])
-        wsum = xp.sum(w, axis=-1)
-        ws = xp.where(wsum > 0, wsum, 1.0)[..., None]
-        ca = xp.einsum("...k,...ki->...i", w, a) / ws
-        cy = xp.einsum("...k,...ki->...i", w, y) / ws
+        w = asarray(weights, xp)
+        if w.shape != shape[:-1]:
+            w = xp.broadcast_to(w, shape[:-1])
+        wsum = w.sum(axis=-1)
+        ws = xp.where(wsum > 0, wsum, 1.0)
+        ca = xp.einsum("...k,...ki->...i", w, a) / ws[..., None]
+        cy = xp.einsum("...k,...ki->...i", w, y) / ws[..., None]
     a0 = a - ca[..., None, :]
     y0 = y - cy[..., None, :]
     aw = a0 if w is None else a0 * w[..., None]
-    S = xp.matmul(xp.swapaxes(aw, -1, -2), y0)  # sum w a y^T (..., 3, 3)
-    if rotation is None:
-        R, fit_sum = _svd_rotation(S, xp)
+    S = xp.matmul(aw.swapaxes(-1, -2), y0)  # sum w a y^T (..., 3, 3)
+    if rotation is None and scale:
+        R, fit_sum = _svd_rotation(S, xp, trace=True)
     else:
-        R = rotation(S)
-        fit_sum = xp.einsum("...ij,...ji->...", R, S)  # tr(R S)
+        R = _svd_rotation(S, xp) if rotation is None else rotation(S)
+        fit_sum = xp.sum(R * S.swapaxes(-1, -2), axis=(-1, -2)) if scale else None  # tr(R S)
+    fitted = xp.matmul(a0, R.swapaxes(-1, -2))  # R (a - a_mean)
+    # R a_mean (einsum with weights: the solve's results stay those of its former own fit, to the bit)
+    Rc = xp.matmul(R, ca[..., None])[..., 0] if w is None else xp.einsum("...ij,...j->...i", R, ca)
     if scale:
-        var = xp.sum(aw * a0, axis=(-1, -2))
+        var = (aw * a0).sum(axis=(-1, -2))
         s = xp.where(var > 0, fit_sum / xp.where(var > 0, var, 1.0), 1.0)
+        fitted, Rc = s[..., None, None] * fitted, s[..., None] * Rc
     else:
         s = xp.ones(shape[:-2], dtype=a.dtype)
-    res = y0 - s[..., None, None] * xp.einsum("...ij,...kj->...ki", R, a0)
-    r2 = xp.sum(res * res, axis=-1)
+    res = y0 - fitted
+    r2 = (res * res).sum(axis=-1)
     if w is not None:
         r2 = r2 * w
-    rms = xp.sqrt(xp.sum(r2, axis=-1) / xp.where(wsum > 0, wsum, 1.0))
-    t = cy - s[..., None] * xp.einsum("...ij,...j->...i", R, ca)
-    return RigidFit(R, t, s, rms, ca, cy, wsum)
+    rms = xp.sqrt(r2.sum(axis=-1) / ws)
+    return RigidFit(R, cy - Rc, s, rms, ca, cy, wsum)

@@ -158,6 +158,9 @@ def kabsch(local: np.ndarray, world: np.ndarray, weights: np.ndarray):
 
     `mocap.rotations.rigid.rigid_fit` with `best_rotation` (Horn) as its rotation: ~10x faster than its
     default batched SVD for many small fits; the rotation of degenerate fits (fewer than three markers
-    off a line) is the one `best_rotation` picks, which the initial solution's results depend on."""
+    off a line) is the one `best_rotation` picks, which the initial solution's results depend on. numpy
+    only, like `best_rotation` (its Newton loop stops when every fit has converged, which jax.jit cannot
+    trace): the initial solution runs before the JAX IK, never under jit; for jax arrays call `rigid_fit`
+    with its default SVD."""
     fit = rigid_fit(local, world, weights, rotation=best_rotation)
     return fit.R, fit.t, fit.weight

@@ -29,7 +29,7 @@ converged, so a take costs what its typical frame needs, not what its slowest fr
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -81,6 +81,11 @@ class IKOptions:
     move_tol: converged when an accepted step moves the markers by less than this (m, RMS over the
     weighted markers, from the linearisation);
     x_tol: or when its largest component is below this (rad or m).
+    initial_lambda: the Marquardt damping of the first step, relative to diag(H). Small (1e-6): the
+    start (segment frames) is close, and with 1e-3 the damping, larger than H's smallest eigenvalues
+    (a twist that few markers see, the split of a rotation between neighbouring joints), slowed those
+    directions down: 5.5 iterations per frame instead of 3.2, for the same solution. A far start (the
+    rest pose) wants 1e-3: a rejected step costs an iteration.
     chunk: frames per compiled batch; small_chunk the batch of the frames that need more iterations.
     16 to 64 frames run equally fast on CPU (128 about 20 % slower, 512 much slower: the working set
     leaves the cache), and with both 32 a take compiles one shape only.
@@ -98,7 +103,7 @@ class IKOptions:
     x_tol: float = 1e-8
     chunk: int = 32
     small_chunk: int = 32
-    initial_lambda: float = 1e-3
+    initial_lambda: float = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,49 +224,75 @@ def marker_positions(skeleton: Skeleton, marker_joints, marker_offsets, rotation
 # ------------------------------------------------------------------------------------------- the kernel
 
 
-def _kernel(model: IKModel, opts: IKOptions, use_smooth: bool):
-    """The per-chunk solver: f(q (B,J,4), t (B,P,3), obs (B,M,3), w (B,M), qref, tref, n_iter, lam)."""
-    jax = _build(model, opts, use_smooth)
-    return jax["jit"]
+def kernel_weights(opts: IKOptions, smooth: bool = True) -> np.ndarray:
+    """The kernel's runtime settings (geom[2]): smooth_weight, smooth_translation_weight (0 without
+    ``smooth``), robust c^2 (1e20 for an infinite scale: plain least squares to 1e-20 relative),
+    rest_prior, limit_weight, move_tol, x_tol."""
+    c = float(opts.robust_scale)
+    return np.array([opts.smooth_weight if smooth else 0.0, opts.smooth_translation_weight if smooth else 0.0,
+                     c * c if np.isfinite(c) else 1e20, opts.rest_prior, opts.limit_weight, opts.move_tol,
+                     opts.x_tol], np.float64)
 
 
-def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
-    """The kernel's pieces (single-frame functions) and the jitted batched solver."""
+def _kernel(model: IKModel, use_smooth: bool):
+    """The per-chunk solver: f(q (B,J,4), t (B,P,3), obs (B,M,3), w (B,M), qref, tref, n_iter, lam, geom)."""
+    return _build(model, None, use_smooth)["jit"]
+
+
+def _build(model: IKModel, opts: IKOptions | None, use_smooth: bool) -> dict:
+    """The kernel's pieces (single-frame functions) and the jitted batched solver. ``opts`` is unused
+    (kept for the callers' convenience): every setting is a runtime argument (`kernel_weights`)."""
     from mocap._jax import configure_jax
 
     jax = configure_jax()
     import jax.numpy as jnp
 
-    from mocap.kinematics import forward_kinematics
-    from mocap.rotations import (
-        quat_apply,
-        quat_conj,
-        quat_from_rotvec,
-        quat_mul,
-        quat_to_euler,
-        quat_to_rotvec,
-    )
+    from mocap.kinematics import _plan
+    from mocap.rotations import quat_from_rotvec, quat_to_euler, quat_to_rotvec
+
+    # Lean quaternion and vector products for the kernel: the same arithmetic as mocap.rotations' in
+    # about half the traced operations (whole-vector slices and one concatenate instead of a slice and
+    # squeeze per component and a stack), which is what tracing the solver costs.
+    def _roll(x):
+        return jnp.concatenate([x[..., 1:], x[..., :1]], axis=-1)
+
+    def cross(a, b):  # (a x b)_i = a_{i+1} b_{i+2} - a_{i+2} b_{i+1}
+        return _roll(a * _roll(b) - _roll(a) * b)
+
+    def quat_mul(a, b):
+        aw, av, bw, bv = a[..., :1], a[..., 1:], b[..., :1], b[..., 1:]
+        return jnp.concatenate([aw * bw - jnp.sum(av * bv, axis=-1, keepdims=True),
+                                aw * bv + bw * av + cross(av, bv)], axis=-1)
+
+    def quat_conj(q):
+        return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+    def quat_apply(q, v):
+        w, u = q[..., :1], q[..., 1:]
+        t2 = 2.0 * cross(u, v)
+        return v + w * t2 + cross(u, t2)
 
     sk = model.skeleton
     J, D = sk.n_joints, model.n_dofs
     P = len(sk.position_joints)
-    mj = jnp.asarray(model.marker_joints)
+    mj = np.asarray(model.marker_joints)
     # Lengths are arguments, not constants: one compiled solver serves every skeleton of the same
-    # topology (a calibrated one, another subject). FK runs on a copy of the skeleton whose every joint
-    # has position channels, fed the rest offsets (or the position channels' values).
-    xyz = ("Xposition", "Yposition", "Zposition")
-    fk_sk = Skeleton(sk.names, sk.parents, np.zeros((sk.n_joints, 3)),
-                     tuple(xyz + tuple(c for c in ch if c in ROTATION_CHANNELS) for ch in sk.channels))
-    pos_joints = jnp.asarray(sk.position_joints)
-    dof_joint = jnp.asarray(model.dof_joint)
+    # topology (a calibrated one, another subject). FK (mocap.kinematics' recursion, one depth level at
+    # a time) takes each joint's local position from the rest offsets or its position channels' values.
+    fk_levels = _plan(sk).levels
+    fk_inverse = _plan(sk).inverse
+    local_index = np.arange(J)
+    local_index[sk.position_joints] = J + np.arange(P)  # into concat(offsets, positions)
+    dof_joint = np.asarray(model.dof_joint)
     kind = model.dof_kind
-    axis = jnp.asarray(model.dof_axis)
+    axis = np.asarray(model.dof_axis)
     parent_or_self = np.where(sk.parents >= 0, sk.parents, J)  # J: the identity (world) for roots
-    dof_parent = jnp.asarray(parent_or_self[model.dof_joint])
-    k_world = jnp.asarray(kind == KIND_WORLD)
-    k_own = jnp.asarray(kind == KIND_OWN)
-    c2 = float(opts.robust_scale) ** 2
-    robust = np.isfinite(c2)
+    dof_parent = np.asarray(parent_or_self[model.dof_joint])
+    k_world = np.asarray(kind == KIND_WORLD)
+    k_own = np.asarray(kind == KIND_OWN)
+    # The settings are runtime arguments (geom[2], see `kernel_weights`), not constants: changing one does
+    # not recompile. Infinite robust_scale (plain least squares) is c^2 = 1e20 there.
+    del opts
 
     # Per-joint slots (3 rotation slots each) for the update and the per-joint priors.
     rot = kind != KIND_TRANS
@@ -271,20 +302,19 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
     slot_kind[model.dof_joint[rot], model.dof_slot[rot]] = kind[rot]
     slot_axis[model.dof_joint[rot], model.dof_slot[rot]] = model.dof_axis[rot]
     slot_dof[model.dof_joint[rot], model.dof_slot[rot]] = np.flatnonzero(rot)
-    s_world = jnp.asarray(slot_kind == KIND_WORLD, dtype=jnp.float64)[..., None]
-    s_parent = jnp.asarray(slot_kind == KIND_PARENT, dtype=jnp.float64)[..., None]
-    s_own = jnp.asarray(slot_kind == KIND_OWN, dtype=jnp.float64)[..., None]
-    s_axis = jnp.asarray(slot_axis)
+    s_world = np.asarray(slot_kind == KIND_WORLD, dtype=np.float64)[..., None]
+    s_parent = np.asarray(slot_kind == KIND_PARENT, dtype=np.float64)[..., None]
+    s_own = np.asarray(slot_kind == KIND_OWN, dtype=np.float64)[..., None]
+    s_axis = np.asarray(slot_axis)
     joint_free = (slot_kind != KIND_NONE).any(axis=1)
     # Translation parameters: index into the flattened (P*3,) positions.
     trans = np.flatnonzero(kind == KIND_TRANS)
     pos_dof = np.full(P * 3, D, np.int64)  # the parameter moving each position channel (D: none)
     pos_dof[model.dof_slot[trans]] = trans
-    pos_dof = jnp.asarray(pos_dof)
+    pos_dof = np.asarray(pos_dof)
 
-    prior_w = np.where((sk.parents >= 0) & joint_free, float(opts.rest_prior), 0.0)
-    prior_w = jnp.asarray(prior_w)[:, None]
-    smooth_mask = jnp.asarray(joint_free, dtype=jnp.float64)[:, None]  # times the runtime weight
+    prior_mask = np.asarray(np.where((sk.parents >= 0) & joint_free, 1.0, 0.0))[:, None]
+    smooth_mask = np.asarray(joint_free, dtype=np.float64)[:, None]  # times the runtime weight
     lim = model.limits
     if lim is not None:
         lo = np.where(joint_free[:, None], lim.lower, -np.inf)
@@ -296,33 +326,34 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
             groups.setdefault(o.upper(), []).append(j)
         group_list = [(o, np.array(js)) for o, js in groups.items()]
         gather_back = np.argsort(np.concatenate([js for _, js in group_list]))
-        lo_j = jnp.asarray(np.where(np.isfinite(lo), lo, -1e9))
-        hi_j = jnp.asarray(np.where(np.isfinite(hi), hi, 1e9))
-        signs = jnp.asarray(lim.signs)
-        lim_e = jnp.asarray(np.array([[_SAME[c] for c in o.upper()] for o in lim.orders]))
+        lo_j = np.asarray(np.where(np.isfinite(lo), lo, -1e9))
+        hi_j = np.asarray(np.where(np.isfinite(hi), hi, 1e9))
+        signs = np.asarray(lim.signs)
+        lim_e = np.asarray(np.array([[_SAME[c] for c in o.upper()] for o in lim.orders]))
     else:
         use_limits = False
-    lim_w = float(opts.limit_weight)
-    # Every static placement below is a gather or a mask, never a scatter (`.at[].add` under `vmap` is
-    # a batched scatter, which XLA on CPU runs element by element: it was most of the iteration's time).
+    # Constants are numpy arrays (an eager jnp.asarray compiles a tiny XLA program each, ~30 ms apiece
+    # when loading the solver). Every static placement below is a gather or a mask, never a scatter
+    # (`.at[].add` under `vmap` is a batched scatter, which XLA on CPU runs element by element: it was most
+    # of the iteration's time).
     dj_np = model.dof_joint
     rot_np = kind != KIND_TRANS
     anc = _ancestors(sk.parents)  # anc[i, j]: j is i or an ancestor of i
     same = dj_np[:, None] == dj_np[None, :]
     # upper[d, e]: d's joint is a strict ancestor of e's (then e's joint's subtree is the pair's markers).
     upper = anc[dj_np[None, :], dj_np[:, None]] & ~same
-    m_upper = jnp.asarray(upper, dtype=jnp.float64)
-    m_same = jnp.asarray(same, dtype=jnp.float64)
-    rot_f = jnp.asarray(rot_np, dtype=jnp.float64)[:, None]
+    m_upper = np.asarray(upper, dtype=np.float64)
+    m_same = np.asarray(same, dtype=np.float64)
+    rot_f = np.asarray(rot_np, dtype=np.float64)[:, None]
     # Markers on each joint's subtree, as a (J, M) matrix: subtree sums of per-marker moments.
-    sub_jm = jnp.asarray(anc[model.marker_joints].T, dtype=jnp.float64)
+    sub_jm = np.asarray(anc[model.marker_joints].T, dtype=np.float64)
     # Priors: each rotation parameter's row of its joint's prior Jacobian (J, K, 3 slots) is gathered
     # (index 3J: a zero row), and the prior's part of H is (D, K) @ (K, D) masked to same-joint pairs (a
     # (D, D) gather of the joints' 3x3 blocks was 6 % of an iteration).
-    gvec = jnp.asarray(np.where(rot_np, dj_np * 3 + model.dof_slot, 3 * J))
-    slot_is = jnp.asarray((model.dof_slot[None, :] == np.arange(3)[:, None]) & rot_np[None, :], jnp.float64)
-    is_trans = jnp.asarray(~rot_np, dtype=jnp.float64)
-    trans_all = jnp.asarray(np.where(~rot_np, model.dof_slot, 0))
+    gvec = np.asarray(np.where(rot_np, dj_np * 3 + model.dof_slot, 3 * J))
+    slot_is = np.asarray((model.dof_slot[None, :] == np.arange(3)[:, None]) & rot_np[None, :], np.float64)
+    is_trans = np.asarray(~rot_np, dtype=np.float64)
+    trans_all = np.asarray(np.where(~rot_np, model.dof_slot, 0))
 
     def dense_normal_equations(x, r, wi, wp, a):
         """J^T W J and J^T W r in closed form from subtree moments of the markers (no Jacobian matrix).
@@ -337,17 +368,17 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         xc = x - c
         wx = wi[:, None] * xc
         per_marker = jnp.concatenate([wi[:, None], wx, (wx[:, :, None] * xc[:, None, :]).reshape(-1, 9),
-                                      jnp.cross(wx, r), wi[:, None] * r], axis=1)  # (M, 19)
+                                      cross(wx, r), wi[:, None] * r], axis=1)  # (M, 19)
         mom = sub_jm @ per_marker  # (J, 19)
         k = mom[dof_joint]  # (D, 19): the subtree of each parameter's joint
         m0, m1, m2 = k[:, 0:1], k[:, 1:4], k[:, 4:13].reshape(-1, 3, 3)
         xr, rr = k[:, 13:16], k[:, 16:19]
         pc = wp[dof_joint] - c
-        v = jnp.where(rot_f > 0, -jnp.cross(a, pc), a)
+        v = jnp.where(rot_f > 0, -cross(a, pc), a)
         tr = m2[:, 0, 0] + m2[:, 1, 1] + m2[:, 2, 2]
         n = jnp.einsum("dij,dj->di", m2, a)
-        r1 = rot_f * (tr[:, None] * a - n) + jnp.cross(m1, v)
-        r2 = rot_f * jnp.cross(a, m1) + m0 * v
+        r1 = rot_f * (tr[:, None] * a - n) + cross(m1, v)
+        r2 = rot_f * cross(a, m1) + m0 * v
         left = jnp.concatenate([rot_f * a, v], axis=1)
         p = left @ jnp.concatenate([r1, r2], axis=1).T
         pu = p * m_upper
@@ -356,8 +387,18 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         return h, g
 
     def fk(q, t, geom):
-        lpos = geom[0].at[pos_joints].set(t) if P else geom[0]
-        return forward_kinematics(fk_sk, q, lpos)
+        lpos = jnp.concatenate([geom[0], t])[local_index] if P else geom[0]  # a gather, not a scatter
+        wq_l, wp_l = [], []
+        for level, (joints, pidx) in enumerate(fk_levels):
+            lq, lp = q[joints], lpos[joints]
+            if level == 0:
+                wq, wp = lq, lp
+            else:
+                pq = wq_l[-1][pidx]
+                wq, wp = quat_mul(pq, lq), wp_l[-1][pidx] + quat_apply(pq, lp)
+            wq_l.append(wq)
+            wp_l.append(wp)
+        return jnp.concatenate(wq_l)[fk_inverse], jnp.concatenate(wp_l)[fk_inverse]
 
     def markers(wq, wp, geom):
         return wp[mj] + quat_apply(wq[mj], geom[1])
@@ -377,9 +418,9 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         qn = quat_mul(quat_mul(quat_from_rotvec(left), q), quat_from_rotvec(right))
         return qn / jnp.linalg.norm(qn, axis=-1, keepdims=True)
 
-    def prior_values(q, wq, d3, qref, sw):
+    def prior_values(q, wq, d3, qref, kw):
         """(J, K) per-joint prior and limit residuals of the rotations after the slot step d3."""
-        return prior_terms(_apply_slots(q, wq, d3), qref, sw)[0]
+        return prior_terms(_apply_slots(q, wq, d3), qref, kw)[0]
 
     def jl_inv(theta, v):
         """The inverse left Jacobian of SO(3) at rotation vectors theta (J, 3) applied to v (J, S, 3):
@@ -391,13 +432,14 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         c = jnp.where(small, 1.0 / 12.0 + t2 / 720.0,
                       1.0 / t2s - (1.0 + jnp.cos(tn)) / (2.0 * tn * jnp.sin(jnp.where(small, 1.0, tn))))
         th = jnp.broadcast_to(theta[:, None, :], v.shape)
-        tv = jnp.cross(th, v)
-        return v - 0.5 * tv + c * jnp.cross(th, tv)
+        tv = cross(th, v)
+        return v - 0.5 * tv + c * cross(th, tv)
 
-    def prior_terms(qn, qref, sw, left=None):
+    def prior_terms(qn, qref, kw, left=None):
         """Per-joint residuals (J, K) and, given each slot's rotation axis as a left increment in the
         parent frame (J, 3, 3), their Jacobian (J, K, 3): analytic (inverse left Jacobian of the
-        logarithm; the Euler-rate matrix for the limits)."""
+        logarithm; the Euler-rate matrix for the limits). kw: the runtime weights (`kernel_weights`)."""
+        sw, prior_w, lim_w = kw[0], prior_mask * kw[3], kw[4]
         theta = quat_to_rotvec(qn)
         vals = [prior_w * theta]
         jacs = [] if left is None else [prior_w[:, :, None] * jnp.swapaxes(jl_inv(theta, left), 1, 2)]
@@ -421,7 +463,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
                 # E^-1 by the adjugate (rows: cross products of E's columns over the determinant): a
                 # batched jnp.linalg.solve of 3x3 systems is a LAPACK call per matrix on CPU.
                 e0, e1, e2 = E[..., 0], E[..., 1], E[..., 2]
-                adj = jnp.stack([jnp.cross(e1, e2), jnp.cross(e2, e0), jnp.cross(e0, e1)], axis=1)
+                adj = jnp.stack([cross(e1, e2), cross(e2, e0), cross(e0, e1)], axis=1)
                 det = jnp.sum(e0 * adj[:, 0], axis=-1)[:, None, None]
                 det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
                 da = jnp.einsum("jab,jsb->jas", adj, left) / det  # (J, 3 angles, 3 slots)
@@ -445,13 +487,10 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         x = markers(wq, wp, geom)
         r = x - obs
         s2 = jnp.sum(r * r, axis=-1)
-        if robust:
-            data = jnp.sum(w * 0.5 * c2 * jnp.log1p(s2 / c2))
-            wi = w / (1.0 + s2 / c2)
-        else:
-            data = jnp.sum(w * 0.5 * s2)
-            wi = w
-        pv = prior_terms(q, qref, geom[2][0])[0]
+        c2 = geom[2][2]
+        data = jnp.sum(w * 0.5 * c2 * jnp.log1p(s2 / c2))
+        wi = w / (1.0 + s2 / c2)
+        pv = prior_terms(q, qref, geom[2])[0]
         cost = data + 0.5 * jnp.sum(pv * pv)
         if use_smooth:
             dt = (t - tref) * geom[2][1]
@@ -470,7 +509,7 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
                       jnp.where(k_own[:, None], quat_apply(own_q, axis), quat_apply(parent_q, axis)))
         h, g = dense_normal_equations(x, r, wi, wp, a)
         # Per-joint priors and limits: their Jacobian with respect to each joint's 3 slots.
-        _, jp = prior_terms(q, qref, geom[2][0], slot_left_axes(q, wq))  # (J, K, 3)
+        _, jp = prior_terms(q, qref, geom[2], slot_left_axes(q, wq))  # (J, K, 3)
         hb = jnp.einsum("jks,jkt->jst", jp, jp)  # (J, 3, 3)
         gb = jnp.einsum("jks,jk->js", jp, pv).reshape(-1)
         # H's prior part: each rotation parameter's row of its joint's block (D, 3), spread over the
@@ -489,64 +528,79 @@ def _build(model: IKModel, opts: IKOptions, use_smooth: bool) -> dict:
         h, g = linearise(q, t, aux, qref, tref, geom)
         return cost, h, g, aux[0]
 
-    def one_frame(q, t, obs, w, qref, tref, n_iter, lam0, geom):
-        """n_iter LM iterations of one frame. One forward kinematics per iteration: the trial point's
-        evaluation becomes the next linearisation point when the step is accepted."""
+    def iterate(q, t, lam, cost, aux, done, iters, obs, w, qref, tref, geom):
+        """One LM iteration of one frame (a frame already ``done`` is left as it is). One forward
+        kinematics per iteration: the trial point's evaluation becomes the next linearisation point when
+        the step is accepted."""
         wsum = jnp.maximum(jnp.sum(w), 1e-12)
+        h, g = linearise(q, t, aux, qref, tref, geom)
+        hd = jnp.diagonal(h)
+        damp = lam * (hd + 1e-9 * (1.0 + jnp.max(hd))) + 1e-12
+        # H is symmetric: no symmetrisation (jnp.linalg.cholesky's (H + H^T) / 2 was a second pass over
+        # H), and its transpose is the column-major matrix LAPACK wants (a free relayout).
+        chol = jax.lax.linalg.cholesky(jnp.swapaxes(h + jnp.diag(damp), 0, 1), symmetrize_input=False)
+        step = -jax.scipy.linalg.cho_solve((chol, True), g)
+        step = jnp.where(jnp.isfinite(step), step, 0.0)
+        qn, tn = update(q, t, aux[0], step)
+        cn, auxn = evaluate(qn, tn, obs, w, qref, tref, geom)
+        accept = (cn <= cost) & jnp.isfinite(cn) & ~done
+        # Converged when the step moves the markers by less than move_tol (RMS, from the linearisation):
+        # a weakly determined direction (an unobservable twist) that creeps on does not keep a frame
+        # going. Or when the step is tiny in every parameter. step' H step from the system solved,
+        # (H + diag(damp)) step = -g: no product with H.
+        moved = jnp.sqrt(jnp.maximum(-(step @ g) - jnp.sum(damp * step * step), 0.0) / wsum)
+        small = (moved < geom[2][5]) | (jnp.max(jnp.abs(step)) < geom[2][6])
+        conv = (accept & small) | (lam > 1e12)
+        q, t, cost, aux = jax.tree_util.tree_map(lambda new, old: jnp.where(accept, new, old),
+                                                 (qn, tn, cn, auxn), (q, t, cost, aux))
+        lam = jnp.where(done, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
+        iters = iters + jnp.where(done, 0, 1)
+        return q, t, lam, cost, aux, done | conv, iters
+
+    # vmap inside the loop, not around it: a vmapped while loop is traced and batched again until its
+    # carry's batching settles (about three traces of the body; tracing was most of the time to load the
+    # solver from the persistent cache). Same semantics: the loop runs until every frame of the chunk
+    # has converged (or n_iter), so a chunk of easy frames stops early.
+    b_eval = jax.vmap(evaluate, in_axes=(0, 0, 0, 0, 0, 0, None))
+    b_iter = jax.vmap(iterate, in_axes=(0,) * 11 + (None,))
+
+    def solve_chunk(q, t, obs, w, qref, tref, n_iter, lam0, geom):
+        """Up to n_iter LM iterations of a chunk of frames (leading axis): q, t, lam, cost, done, iters."""
+        cost, aux = b_eval(q, t, obs, w, qref, tref, geom)
+        done = jnp.zeros(q.shape[0], bool)
+        iters = jnp.zeros(q.shape[0], jnp.int64)
 
         def body(state):
-            k, q, t, lam, cost, aux, done, iters = state
-            h, g = linearise(q, t, aux, qref, tref, geom)
-            hd = jnp.diagonal(h)
-            damp = lam * (hd + 1e-9 * (1.0 + jnp.max(hd))) + 1e-12
-            # H is symmetric: no symmetrisation (jnp.linalg.cholesky's (H + H^T) / 2 was a second pass
-            # over H), and its transpose is the column-major matrix LAPACK wants (a free relayout).
-            chol = jax.lax.linalg.cholesky(jnp.swapaxes(h + jnp.diag(damp), 0, 1), symmetrize_input=False)
-            step = -jax.scipy.linalg.cho_solve((chol, True), g)
-            step = jnp.where(jnp.isfinite(step), step, 0.0)
-            qn, tn = update(q, t, aux[0], step)
-            cn, auxn = evaluate(qn, tn, obs, w, qref, tref, geom)
-            accept = (cn <= cost) & jnp.isfinite(cn) & ~done
-            # Converged when the step moves the markers by less than move_tol (RMS, from the
-            # linearisation): a weakly determined direction (an unobservable twist) that creeps on
-            # does not keep a frame going. Or when the step is tiny in every parameter.
-            # step' H step from the system solved, (H + diag(damp)) step = -g: no product with H.
-            moved = jnp.sqrt(jnp.maximum(-(step @ g) - jnp.sum(damp * step * step), 0.0) / wsum)
-            small = (moved < opts.move_tol) | (jnp.max(jnp.abs(step)) < opts.x_tol)
-            conv = (accept & small) | (lam > 1e12)
-            q, t, cost, aux = jax.tree_util.tree_map(lambda new, old: jnp.where(accept, new, old),
-                                                     (qn, tn, cn, auxn), (q, t, cost, aux))
-            lam = jnp.where(done, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
-            iters = iters + jnp.where(done, 0, 1)
-            return k + 1, q, t, lam, cost, aux, done | conv, iters
+            k, *rest = state
+            return (k + 1, *b_iter(*rest, obs, w, qref, tref, geom))
 
-        cost, aux = evaluate(q, t, obs, w, qref, tref, geom)
-        # A while loop, not a fixed count: under vmap it runs until every frame of the chunk has converged
-        # (or n_iter), so a chunk of easy frames stops early.
-        state = (jnp.array(0), q, t, lam0, cost, aux, jnp.array(False), jnp.array(0))
+        state = (jnp.array(0), q, t, lam0, cost, aux, done, iters)
         _, q, t, lam, cost, aux, done, iters = jax.lax.while_loop(
-            lambda s: (s[0] < n_iter) & ~s[6], body, state)
+            lambda s: (s[0] < n_iter) & ~jnp.all(s[6]), body, state)
         return q, t, lam, cost, done, iters
 
-    batched = jax.vmap(one_frame, in_axes=(0, 0, 0, 0, 0, 0, None, 0, None))
-    return {"jit": jax.jit(batched), "normal_equations": normal_equations, "update": update,
-            "cost": cost_only, "fk": fk, "markers": markers, "one_frame": one_frame,
+    return {"jit": jax.jit(solve_chunk), "normal_equations": normal_equations, "update": update,
+            "cost": cost_only, "fk": fk, "markers": markers, "iterate": iterate,
             "prior_values": prior_values}
 
 
 @lru_cache(maxsize=32)
-def _compiled(model_key, model_ref, opts: IKOptions, use_smooth: bool, batch: int):
-    """The compiled chunk solver for one model, options and batch size, and its compile time (s)."""
+def _compiled(model_key, model_ref, use_smooth: bool, batch: int):
+    """The compiled chunk solver for one model and batch size, and its compile time (s)."""
+    from mocap._jax import configure_jax
+
+    jax = configure_jax()
     import jax.numpy as jnp
 
     model = model_ref()
-    f = _kernel(model, opts, use_smooth)
+    f = _kernel(model, use_smooth)
     sk = model.skeleton
     J, P, M = sk.n_joints, len(sk.position_joints), model.n_markers
     t0 = time.perf_counter()
-    spec = (jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)), jnp.zeros((batch, M, 3)),
-            jnp.zeros((batch, M)), jnp.zeros((batch, J, 4)), jnp.zeros((batch, P, 3)),
-            jnp.int64(1), jnp.zeros(batch), (jnp.zeros((J, 3)), jnp.zeros((M, 3)), jnp.zeros(2)))
+    f64, z = jnp.float64, jax.ShapeDtypeStruct  # shapes only: no eager array (each a tiny compile)
+    spec = (z((batch, J, 4), f64), z((batch, P, 3), f64), z((batch, M, 3), f64), z((batch, M), f64),
+            z((batch, J, 4), f64), z((batch, P, 3), f64), z((), jnp.int64), z((batch,), f64),
+            (z((J, 3), f64), z((M, 3), f64), z((7,), f64)))
     compiled = f.lower(*spec).compile()
     return compiled, time.perf_counter() - t0
 
@@ -570,10 +624,9 @@ class _Ref:
 def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: int):
     """(compiled function, compile seconds: 0 when it was compiled before in this process)."""
     hit = _compiled.cache_info().hits
-    # Only the kernel's settings key the compiled function (not the iteration counts or chunk sizes).
-    kernel_opts = replace(opts, first_iterations=0, more_iterations=0, max_iterations=0, chunk=0,
-                          small_chunk=0, initial_lambda=0.0, smooth_weight=0.0, smooth_translation_weight=0.0)
-    fn, secs = _compiled(model.key, _Ref(model), kernel_opts, use_smooth, batch)
+    # No option keys the compiled function: the settings are runtime arguments (`kernel_weights`).
+    del opts
+    fn, secs = _compiled(model.key, _Ref(model), use_smooth, batch)
     return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
 
 
@@ -614,7 +667,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     t = np.array(positions, np.float64, copy=True)
     # One kernel serves both passes: the temporal prior's weights are arguments (0 in a plain pass).
     use_smooth = reference is not None and (opts.smooth_weight > 0 or opts.smooth_translation_weight > 0)
-    weights = np.array([opts.smooth_weight, opts.smooth_translation_weight] if use_smooth else [0.0, 0.0])
+    weights = kernel_weights(opts, use_smooth)
     if use_smooth:
         qref = np.asarray(reference[0], np.float64)
         tref = np.asarray(reference[1], np.float64)

@@ -34,11 +34,14 @@ class SolveOptions:
     unobservable twist between joints; 3e-3 biases a well-observed joint by well under 0.01 degree).
     joint_limits: "auto" (the built-in subject's anatomical limits when the skeleton is the built-in
     subject's hierarchy), "none", or a `mocap.solve.ik.JointLimits`; limit_weight (m/rad) its penalty.
-    smooth_window: frames of the temporal prior (a second IK pass towards the first pass smoothed by a
-    cubic Savitzky-Golay filter over that many frames; 0 or 1: off, a single per-frame pass, about twice
-    as fast); smooth_weight (m/rad) and smooth_translation_weight its weights. On by default: with 1 mm
-    marker noise the per-frame fit leaves joint angles 1-3 degrees noisy where the markers do not pin the
-    split of a rotation between neighbouring joints (spine, clavicle and upper arm).
+    smooth_window: frames of the temporal prior (after the per-frame IK, ``smooth_steps`` rounds of: smooth
+    the current solution by a cubic Savitzky-Golay filter over that many frames, then one Gauss-Newton
+    step of every frame with a prior towards it; 0 or 1: off, the per-frame pass only); smooth_weight
+    (m/rad) and smooth_translation_weight its weights. On by default: with 1 mm marker noise the
+    per-frame fit leaves joint angles 1-3 degrees noisy where the markers do not pin the split of a
+    rotation between neighbouring joints (spine, clavicle and upper arm).
+    smooth_steps: rounds of the temporal pass (2: within 0.01 degree of iterating it to convergence,
+    better since the second round smooths a smoother solution; 1 round is about 0.01 degree worse).
     max_iterations, chunk: see `mocap.solve.ik.IKOptions`.
     initial: "auto" (segment frames, else the rest pose), "segment-frames" or "rest".
     unit_check: raise when the take's marker distances and the marker set's differ by a factor of
@@ -53,6 +56,7 @@ class SolveOptions:
     smooth_window: int = 15
     smooth_weight: float = 0.02
     smooth_translation_weight: float = 0.02
+    smooth_steps: int = 2
     max_iterations: int = 60
     chunk: int = 32
     initial: str = "auto"
@@ -379,7 +383,7 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
         qr, tr = _rest_initial(lib_sk, model, obs)
         q0, t0_ = qr.copy(), tr.copy()
         step = ik_opts.small_chunk
-        first_opts = replace(ik_opts, first_iterations=ik_opts.max_iterations // 2)
+        first_opts = replace(ik_opts, first_iterations=ik_opts.max_iterations // 2, initial_lambda=1e-3)
         for s in range(0, F, step):
             e = min(s + step, F)
             if s > 0:
@@ -403,15 +407,19 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
     calls += res.calls
     q, tpos, iters, conv = res.rotations, res.positions, res.iterations.copy(), res.converged.copy()
     if opts.smooth_window and opts.smooth_window > 1 and F > 2:
-        qs, ts = _smooth(q, tpos, int(opts.smooth_window))
+        # The temporal pass starts at the per-frame optimum, so the prior's pull is a small, nearly linear
+        # correction: a plain Gauss-Newton step (no damping to speak of) per round, not an LM run to
+        # convergence (which cost as much as the per-frame pass). Frames are flagged by the per-frame pass.
         sm_opts = replace(ik_opts, smooth_weight=opts.smooth_weight,
-                          smooth_translation_weight=opts.smooth_translation_weight)
-        res2 = solve_frames(model, obs, q, tpos, sm_opts, reference=(qs, ts))
-        compile_s += res2.compile_s
-        solve_s += res2.solve_s
-        q, tpos = res2.rotations, res2.positions
-        iters += res2.iterations
-        conv &= res2.converged
+                          smooth_translation_weight=opts.smooth_translation_weight, first_iterations=1,
+                          max_iterations=1, initial_lambda=1e-9)
+        for _ in range(max(int(opts.smooth_steps), 0)):
+            qs, ts = _smooth(q, tpos, int(opts.smooth_window))
+            res2 = solve_frames(model, obs, q, tpos, sm_opts, reference=(qs, ts))
+            compile_s += res2.compile_s
+            solve_s += res2.solve_s
+            q, tpos = res2.rotations, res2.positions
+            iters += res2.iterations
 
     # Fill what no marker constrains, from the neighbouring frames.
     t0 = time.perf_counter()

@@ -12,7 +12,9 @@ printed face and +Y = Z x X, toward the top edge of the page (row 0's side): eve
 
 from __future__ import annotations
 
+import os
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -26,7 +28,8 @@ from mocap.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, 
 from mocap.synth.board_render import project_world, render_board_view, visible_corners
 
 __all__ = ["board_wave_poses", "board_close_poses", "calibration_board_poses", "wand_volume", "floor_pose",
-           "render_calibration_images", "encode_png", "wand_wave",
+           "floor_poses", "render_calibration_images", "render_calibration_sets", "RenderJob", "encode_png",
+           "wand_wave",
            "wand_detections", "WandDetections", "format_wand_csv", "write_wand_csv", "read_wand_csv",
            "DEFAULT_WAND_SPACING", "PNG_PARAMS"]
 
@@ -185,6 +188,33 @@ def floor_pose(spec: BoardSpec):
     return np.array([np.pi, 0.0, 0.0]), np.array([-x0, y0, 0.0])
 
 
+def floor_poses(spec: BoardSpec, volume_min, volume_max, n_positions: int = 1, seed: int = 0):
+    """(poses, names): ``n_positions`` placements (rvec, tvec) board -> world of the board lying face up on
+    the floor (z = 0) and their image stems. The first, ``floor``, is `floor_pose` (corner 0 at the world
+    origin: it sets the origin and X); the others, ``floor_1``, ``floor_2``, ..., are spread round the
+    volume's floor (centres at 0.75 of its half extents from its centre, evenly in angle from a random
+    start, jittered), each turned about Z at random: together they give the floor plane over metres."""
+    n = int(n_positions)
+    if n < 1:
+        raise ValueError(f"n_positions must be at least 1, not {n_positions}")
+    lo, hi = _volume(volume_min, volume_max)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xF1002]))
+    poses, names = [floor_pose(spec)], ["floor"]
+    R0 = _rotvec_to_matrix(poses[0][0][None])[0]
+    mid = np.array([spec.size[0] / 2, spec.size[1] / 2, 0.0])  # the sheet's centre, board frame
+    centre, half = (lo[:2] + hi[:2]) / 2, (hi[:2] - lo[:2]) / 2
+    a0 = rng.uniform(0, 2 * np.pi)
+    for k in range(1, n):
+        a = a0 + 2 * np.pi * (k - 1) / (n - 1) + rng.uniform(-0.2, 0.2)
+        c = centre + 0.75 * half * np.array([np.cos(a), np.sin(a)])
+        yaw = rng.uniform(0, 2 * np.pi)
+        Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+        R = Rz @ R0
+        poses.append((quat_to_rotvec(quat_from_matrix(R)), np.array([c[0], c[1], 0.0]) - R @ mid))
+        names.append(f"floor_{k}")
+    return poses, names
+
+
 def encode_png(img: np.ndarray) -> bytes:
     """PNG bytes of a uint8 image with the fixed `PNG_PARAMS` (deterministic)."""
     ok, buf = cv2.imencode(".png", img, list(PNG_PARAMS))
@@ -207,31 +237,59 @@ def render_calibration_images(spec: BoardSpec, rig: CameraRig, poses, out_dir, s
     camera). Per image, uniform in the (low, high) ranges: blur sigma (px), read noise (DN), exposure gain
     and offset (DN). progress(done, total) is called after each view. Returns [(camera name, pose index,
     path)] of the files written."""
-    poses = list(poses)
-    stems = [f"{i:04d}" for i in range(len(poses))] if names is None else [str(s) for s in names]
-    if len(stems) != len(poses) or len(set(stems)) != len(stems):
-        raise ValueError("names must give one distinct file stem per pose")
-    out_dir = Path(out_dir)
-    total, done, written = rig.n_cameras * len(poses), 0, []
+    job = RenderJob(spec, poses, out_dir, seed, names, min_visible)
+    return render_calibration_sets(rig, [job], progress, blur_px=blur_px, noise_std=noise_std, gain=gain,
+                                   offset=offset)[0]
+
+
+@dataclass(frozen=True, eq=False)
+class RenderJob:
+    """One set of board images for `render_calibration_sets`: its board, poses (rvec, tvec) board -> world,
+    folder, seed, file stems (None: ``NNNN``) and the visible fraction of corners a view needs."""
+
+    spec: BoardSpec
+    poses: list
+    out_dir: os.PathLike | str
+    seed: int = 0
+    names: list | None = None
+    min_visible: float = 0.3
+
+
+def render_calibration_sets(rig: CameraRig, jobs, progress=None, *, blur_px=(0.5, 1.0), noise_std=(1.0, 3.0),
+                            gain=(0.75, 1.25), offset=(-8.0, 8.0)):
+    """`render_calibration_images` of several sets (`RenderJob`: the board waved, the board on the floor)
+    in one camera-major pass, so each camera's ray map is built once (1-2 s each); the same files as
+    rendering each set alone. Returns one list [(camera name, pose index, path)] per job."""
+    jobs = list(jobs)
+    stems = []
+    for j in jobs:
+        st = [f"{i:04d}" for i in range(len(j.poses))] if j.names is None else [str(x) for x in j.names]
+        if len(st) != len(j.poses) or len(set(st)) != len(st):
+            raise ValueError("names must give one distinct file stem per pose")
+        stems.append(st)
+    total, done = rig.n_cameras * sum(len(j.poses) for j in jobs), 0
+    written = [[] for _ in jobs]
     for c in range(rig.n_cameras):  # camera-major: one camera's ray map is cached at a time
-        cam_dir = out_dir / rig.names[c]
-        for i, pose in enumerate(poses):
-            _, ok = visible_corners(spec, rig, c, pose)
-            img = None
-            if ok.mean() >= min_visible:
-                rng = _image_rng(seed, c, stems[i])
-                img = render_board_view(spec, rig, c, pose, blur_sigma_px=rng.uniform(*blur_px),
-                                        noise_std=rng.uniform(*noise_std),
-                                        exposure=(rng.uniform(*gain), rng.uniform(*offset)), rng=rng)
-            if img is not None:
-                buf = encode_png(img)
-                cam_dir.mkdir(parents=True, exist_ok=True)
-                path = cam_dir / f"{stems[i]}.png"
-                write_bytes_atomic(path, buf)
-                written.append((rig.names[c], i, path))
-            done += 1
-            if progress is not None:
-                progress(done, total)
+        for k, j in enumerate(jobs):
+            cam_dir = Path(j.out_dir) / rig.names[c]
+            for i, pose in enumerate(j.poses):
+                _, ok = visible_corners(j.spec, rig, c, pose)
+                img = None
+                if ok.mean() >= j.min_visible:
+                    rng = _image_rng(j.seed, c, stems[k][i])
+                    img = render_board_view(j.spec, rig, c, pose, blur_sigma_px=rng.uniform(*blur_px),
+                                            noise_std=rng.uniform(*noise_std),
+                                            exposure=(rng.uniform(*gain), rng.uniform(*offset)), rng=rng)
+                if img is not None:
+                    buf = encode_png(img)
+                    cam_dir.mkdir(parents=True, exist_ok=True)
+                    path = cam_dir / f"{stems[k][i]}.png"
+                    write_bytes_atomic(path, buf)
+                    written[k].append((rig.names[c], i, path))
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+    # each job's list in its own order (camera-major), as render_calibration_images gives it
     return written
 
 

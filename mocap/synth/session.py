@@ -26,9 +26,12 @@ import numpy as np
 
 from mocap.errors import MocapError, UsageError
 
-__all__ = ["SynthOptions", "make_session", "DEFAULT_BOARD"]
+__all__ = ["SynthOptions", "make_session", "DEFAULT_BOARD", "DEFAULT_FLOOR_BOARD"]
 
 DEFAULT_BOARD = "charuco:7x5:0.16:0.12:DICT_4X4_50"
+# the floor board, seen at 70-80 degrees from its normal from 6-9 m: a floor mat of 2.4 x 1.68 m (54 inner
+# corners; squares of 0.24 m stay detectable that steeply), larger than a board one waves about
+DEFAULT_FLOOR_BOARD = "charuco:10x7:0.24:0.18:DICT_4X4_50"
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,8 @@ class SynthOptions:
     board: str = DEFAULT_BOARD
     calib_poses: int = 60  # board poses: a fifth waved through the volume, the rest close to each camera
     wand_duration: float = 20.0
+    floor_board: str | None = DEFAULT_FLOOR_BOARD  # None: the calibration board lies on the floor
+    floor_positions: int = 3  # floor placements: the first at the origin, the others across the floor
     calibration: bool = True  # False: no board images, floor or wand (a capture-only session)
     seed: int = 0
     extra: dict = field(default_factory=dict)
@@ -76,6 +81,8 @@ class SynthOptions:
             raise UsageError(f"--calib-poses must be between 1 and 1000, not {self.calib_poses}")
         if not 1 <= self.wand_duration <= 600:
             raise UsageError(f"--wand-duration must be between 1 and 600 s, not {self.wand_duration}")
+        if not 1 <= self.floor_positions <= 50:
+            raise UsageError(f"floor_positions must be between 1 and 50, not {self.floor_positions}")
         if self.image_frames < 1:
             raise UsageError(f"--image-frames must be at least 1, not {self.image_frames}")
 
@@ -171,10 +178,14 @@ def make_session(out: str | os.PathLike, opt: SynthOptions, *, force: bool = Fal
         board = parse_board(opt.board)
     except ValueError as e:
         raise UsageError(f"--board: {e}") from None
+    try:
+        floor_board = parse_board(opt.floor_board) if opt.floor_board is not None else board
+    except ValueError as e:
+        raise UsageError(f"floor_board: {e}") from None
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
-        summary = _build(tmp, out.name, opt, board, progress or (lambda *a: None))
+        summary = _build(tmp, out.name, opt, board, floor_board, progress or (lambda *a: None))
         _move_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -199,7 +210,7 @@ def _umask() -> int:
     return m
 
 
-def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
+def _build(root: Path, name: str, opt: SynthOptions, board, floor_board, progress) -> dict:
     from mocap import __version__
     from mocap.io.bvh import write_bvh
     from mocap.io.calibration_toml import write_calibration
@@ -253,8 +264,8 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
 
     images, floor, wand = [], [], None
     if opt.calibration:
-        images, floor, wand = _calibration_data(root, opt, board, rig, vmin, vmax, motion.fps, timings,
-                                                progress)
+        images, floor, wand = _calibration_data(root, opt, board, floor_board, rig, vmin, vmax, motion.fps,
+                                                timings, progress)
 
     ir_written = 0
     if opt.images:
@@ -273,6 +284,7 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
                     "motion": source, "cameras": list(rig.names), "resolution": list(opt.resolution)},
         "calibration": None if not opt.calibration else {
                         "board": board.spec, "images": "calibration/images", "floor": "calibration/floor",
+                        "floor_board": floor_board.spec if floor_board.spec != board.spec else None,
                         "wand": "calibration/wand.csv",
                         "wand_spacing": [float(x) for x in DEFAULT_WAND_SPACING],
                         "wand_fps": float(motion.fps)},
@@ -293,14 +305,16 @@ def _build(root: Path, name: str, opt: SynthOptions, board, progress) -> dict:
             "wand_detections": len(wand) if wand is not None else 0,
             "ir_images": ir_written, "seconds": timings}
 
-def _calibration_data(root, opt, board, rig, vmin, vmax, fps, timings, progress):
-    """Board images (waved through the volume, then close to each camera), the floor board and the wand
-    wave through the space the cameras look into."""
+def _calibration_data(root, opt, board, floor_board, rig, vmin, vmax, fps, timings, progress):
+    """Board images (waved through the volume, then close to each camera), the floor board (at the origin,
+    then at ``floor_positions - 1`` more places across the floor) and the wand wave through the space the
+    cameras look into."""
     from mocap.synth.calibration_data import (
         DEFAULT_WAND_SPACING,
+        RenderJob,
         calibration_board_poses,
-        floor_pose,
-        render_calibration_images,
+        floor_poses,
+        render_calibration_sets,
         wand_detections,
         wand_volume,
         wand_wave,
@@ -310,10 +324,12 @@ def _calibration_data(root, opt, board, rig, vmin, vmax, fps, timings, progress)
     t = time.perf_counter()
     poses, _ = calibration_board_poses(vmin, vmax, rig, board, n_poses=opt.calib_poses, seed=opt.seed,
                                        max_tilt_deg=60.0)
-    images = render_calibration_images(board, rig, poses, root / "calibration" / "images", seed=opt.seed,
-                                       progress=lambda done, total: progress("board images", done, total))
-    floor = render_calibration_images(board, rig, [floor_pose(board)], root / "calibration" / "floor",
-                                      seed=opt.seed + 1, names=["floor"], min_visible=0.1)
+    fposes, fnames = floor_poses(floor_board, vmin, vmax, opt.floor_positions, seed=opt.seed)
+    # one pass over the cameras for both sets: each camera's ray map is built once
+    images, floor = render_calibration_sets(
+        rig, [RenderJob(board, poses, root / "calibration" / "images", opt.seed),
+              RenderJob(floor_board, fposes, root / "calibration" / "floor", opt.seed + 1, fnames, 0.1)],
+        progress=lambda done, total: progress("board images", done, total))
     timings["board images"] = time.perf_counter() - t
 
     t = time.perf_counter()
