@@ -146,6 +146,14 @@ def test_short_runs_are_left_alone_and_it_is_deterministic():
     assert info3["runs"] == 2 and not np.array_equal(out3.positions[95:104, 1], pos[95:104, 1])
 
 
+def test_any_rate():
+    rng = np.random.default_rng(4)
+    for rate in (1.0, 30.0, 1000.0):
+        y = np.cumsum(rng.normal(0, 1e-3, (300, 3)), axis=0)
+        z, lam = smooth_runs(y, np.array([100, 200]), rate)
+        assert z.shape == y.shape and np.isfinite(z).all() and (lam > 0).all()
+
+
 def test_runs_of():
     p = np.array([[1, 0], [1, 1], [0, 1], [1, 1]], bool)
     m, a, b = runs_of(p)
@@ -211,3 +219,16 @@ def test_synthetic_capture_error_drops(session):
                               options=ReconstructOptions(smoothing="none"))
     assert off.unsmoothed is None and "smoothing" not in off.report
     np.testing.assert_array_equal(off.markers.positions[measured], raw.positions[measured])
+
+
+def test_session_keys():
+    from mocap.errors import FormatError
+    from mocap.reconstruct.pipeline import session_options
+
+    opt = session_options({"options": {"smoothing": "cutoff", "smoothing_cutoff_hz": 12}, "path": "s.toml"})
+    assert opt.smoothing == "cutoff" and opt.smoothing_cutoff_hz == 12
+    assert session_options({"options": {"smoothing": "none"}, "path": "s.toml"}).smoothing == "none"
+    with pytest.raises(FormatError, match="smoothing: expected str"):
+        session_options({"options": {"smoothing": 5}, "path": "s.toml"})
+    with pytest.raises(UsageError, match="smoothing must be one of"):
+        session_options({"options": {"smoothing": "woltring"}, "path": "s.toml"})

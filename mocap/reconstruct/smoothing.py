@@ -5,20 +5,22 @@ varies from frame to frame. As Vicon Nexus's "Filter Trajectories - Woltring" (G
 **run** of a marker's measured samples (consecutive frames; a gap, a filled sample or a NaN ends a run)
 is smoothed on its own, each axis apart, by a **discrete smoothing spline** (Whittaker-Henderson): z
 minimises ``|y - z|^2 + lam |D z|^2`` with D the ``order``-th differences (order 3: the sampled counterpart
-of Woltring's quintic spline, which penalises jerk; order 2 a cubic spline's, acceleration). Its gain at
-frequency f is ``1 / (1 + lam (2 sin(pi f / rate))^(2 order))``: half power at the cutoff
+of Woltring's quintic spline, which penalises jerk; order 2 a cubic spline's; order 4, the default,
+measured best on the synthetic walk and jumping-jacks). Its gain at frequency f is
+``1 / (1 + lam (2 sin(pi f / rate))^(2 order))``: one half at the cutoff
 ``lam = (2 sin(pi fc / rate))^(-2 order)``.
 
 ``lam`` is chosen per run and axis by **generalised cross-validation** (Craven & Wahba; Woltring's
 mode 2): the minimum of ``n RSS / (n - tr H)^2``, H the hat matrix ``(I + lam D'D)^-1``, over a
-geometric grid of cutoffs, refined by a parabola through the three best points in log lam. tr H
+geometric grid of cutoffs, refined by a parabola through the three best points in log cutoff. tr H
 depends on n and lam only: ``sum 1 / (1 + lam mu_i)`` over the eigenvalues mu_i of D'D (cached per
 length), and beyond 128 samples ``tr H(128) + (n - 128) a(lam)`` with the per-sample density a from
-a 512-sample case (off by under 0.01 samples of freedom for cutoffs from rate / 120 up, under 0.6 at
-half that, where it changes a score by 0.3 %). All runs of all markers form one
-block-diagonal banded system: every grid point is one `scipy.linalg.solveh_banded` call for the whole
-capture (three right-hand sides), the final one a call per axis; the loops run over grid points and
-distinct run lengths, never frames.
+a 512-sample case (off by under 0.01 samples of freedom for cutoffs from rate / 120 up with order 3,
+0.05 with order 4; under 0.6 at half that, where it changes a score by 0.3 %). All runs of all markers
+form one block-diagonal banded system, solved in a dual form that stays exact where lam is large
+(`_Runs.smooth`): every grid point is one `scipy.linalg.solveh_banded` call for the whole capture (three
+right-hand sides), the final one a call per axis; the loops run over grid points and distinct run
+lengths, never frames.
 
 Runs shorter than ``min_run`` samples are left as they are (too few samples to tell motion from noise);
 nothing is smoothed across a gap and gap-filled samples are never used. Metres; shapes (F, M, 3).
@@ -44,13 +46,13 @@ def _coeffs(order: int) -> np.ndarray:
     return c
 
 
-def cutoff_lambda(cutoff_hz, rate: float, order: int = 3):
+def cutoff_lambda(cutoff_hz, rate: float, order: int = 4):
     """The smoothing parameter whose gain is one half at ``cutoff_hz`` (Hz) for samples at ``rate`` Hz."""
     s = 2.0 * np.sin(np.pi * np.minimum(np.asarray(cutoff_hz, np.float64) / rate, 0.5))
     return s ** (-2.0 * order)
 
 
-def lambda_cutoff(lam, rate: float, order: int = 3):
+def lambda_cutoff(lam, rate: float, order: int = 4):
     """Inverse of `cutoff_lambda`: the half-gain frequency (Hz) of ``lam``."""
     s = np.minimum(np.asarray(lam, np.float64) ** (-0.5 / order), 2.0)
     return rate / np.pi * np.arcsin(s / 2.0)
@@ -89,7 +91,7 @@ def _asymptote(order: int) -> tuple[np.ndarray, np.ndarray]:
     return _eigenvalues(_EXACT, order), _eigenvalues(4 * _EXACT, order)
 
 
-def trace_hat(n, lam, order: int = 3) -> np.ndarray:
+def trace_hat(n, lam, order: int = 4) -> np.ndarray:
     """tr (I + lam D'D)^-1 for runs of ``n`` samples (broadcast with ``lam``): the smoother's degrees of
     freedom."""
     n, lam = np.broadcast_arrays(np.asarray(n, np.int64), np.asarray(lam, np.float64))
@@ -191,6 +193,7 @@ def smooth_runs(y: np.ndarray, lengths: np.ndarray, rate: float, *, method: str 
     # the lowest cutoff keeps lam 4^order (the dual system's condition number) under 1e12
     lo = max(cutoff_range[0], float(lambda_cutoff(1e12 / 4.0 ** order, rate, order)))
     hi = min(cutoff_range[1], 0.45 * rate)
+    lo = min(lo, hi / grid_ratio ** 2)  # at least three grid points, whatever the rate
     fc = lo * grid_ratio ** np.arange(int(np.floor(np.log(hi / lo) / np.log(grid_ratio))) + 1)
     grid = cutoff_lambda(fc, rate, order)  # decreasing
     if ops.band.shape[1] == 0:
