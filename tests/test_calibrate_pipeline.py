@@ -12,7 +12,7 @@ from mocap.calibrate.extrinsics import rotation_angle
 from mocap.calibrate.pipeline import CalibrateOptions, calibrate, calibrate_views
 from mocap.calibrate.synthetic import synthetic_views
 from mocap.errors import MocapError, UsageError
-from mocap.synth.calibration_data import board_wave_poses, floor_pose
+from mocap.synth.calibration_data import board_wave_poses, floor_pose, floor_poses
 from mocap.synth.rig import make_rig
 
 CHARUCO = parse_board("charuco:7x5:0.16:0.12:DICT_4X4_50")
@@ -63,8 +63,12 @@ def test_noise_floor_and_accuracy(scene):
                             min_visible=0.1)
     r = calibrate_views(det, CHARUCO, floor=floor)
     # 2D RMS of N(0, noise) per axis is sqrt(2) noise, less the parameters' share of the degrees of freedom
-    assert r.report["error_px"] < 1.2 * np.sqrt(2) * noise
-    assert r.report["error_px"] > 0.8 * np.sqrt(2) * noise
+    assert 0.8 * np.sqrt(2) * noise < r.report["board_rms_px"] < 1.2 * np.sqrt(2) * noise
+    # the floor board only sets the world frame (fitted with the cameras held): here, where a board-only
+    # wave leaves the cameras loose, it fits them less well; adjusted with them it is more calibration data
+    assert r.report["floor_rms_px"] > r.report["board_rms_px"]
+    joint = calibrate_views(det, CHARUCO, floor=floor, options=CalibrateOptions(floor_in_adjustment=True))
+    assert 0.8 * np.sqrt(2) * noise < joint.report["error_px"] < 1.2 * np.sqrt(2) * noise
     # the noise levels the adjustment weighted by (from the first pass, intrinsics still from
     # calibrateCamera): about the injected noise per axis
     levels = [c["noise_px"]["board"] for c in r.report["cameras"]]
@@ -143,10 +147,11 @@ def _floor_frame_bound_deg(rig, noise_px):
 
 
 def test_floor_frame_at_the_floor_boards_noise_bound(scene, tmp_path):
-    """The world frame comes from the floor board adjusted jointly with every camera: with the lenses known,
-    its orientation error is at the bound of the floor corners' own noise (a 1.1 m board seen at grazing
-    angles from 3-5 m: 0.035 deg with 0.1 px here; a 0.01 deg tilt moves a camera 5 m away by 0.9 mm), and
-    what is left after the best rigid alignment is the rig's own error."""
+    """The world frame comes from the floor board fitted to its corners with the cameras held (after their
+    adjustment): with the lenses known, its orientation error is at the bound of the floor corners' own
+    noise (a 1.1 m board seen at grazing angles from 3-5 m: 0.035 deg with 0.1 px here; a 0.01 deg tilt
+    moves a camera 5 m away by 0.9 mm), and what is left after the best rigid alignment is the rig's own
+    error."""
     from mocap.io.calibration_toml import write_calibration
 
     rig, poses = scene
@@ -169,6 +174,53 @@ def test_floor_frame_at_the_floor_boards_noise_bound(scene, tmp_path):
         assert np.linalg.norm(aligned - rig.centers, axis=1).max() < 0.002  # the rig itself: 0.8-1.4 mm
     errs = np.array(errs)
     assert errs.max() < 2.5 * bound and np.sqrt(np.mean(errs ** 2)) < 1.5 * bound, (errs, bound)
+
+
+def test_world_frame_from_several_floor_placements(scene, tmp_path):
+    """A floor board of its own spec laid at several places: exact without noise; the cameras are those
+    of the calibration without a floor (it only sets the world frame); with noise on the floor corners,
+    the plane through all placements tilts less than one board, and frames of the board lying still at
+    the origin average its origin and X."""
+    from mocap.io.calibration_toml import write_calibration
+
+    rig, poses = scene
+    big = parse_board("charuco:10x7:0.24:0.18:DICT_4X4_50")
+    fposes, fnames = floor_poses(big, VMIN, VMAX, 4, seed=1)
+    det = synthetic_views(CHARUCO, rig, poses, noise_px=0.0)
+    floor = synthetic_views(big, rig, fposes, noise_px=0.0, names=fnames, min_visible=0.1)
+    opt = CalibrateOptions(floor_board=big.spec, k3_reach=0.0)
+    r = calibrate_views(det, CHARUCO, floor=floor, options=opt)
+    e = _errors(r.rig, rig)
+    assert e["centre"] < 1e-5 and e["angle"] < 1e-5, e
+    fb = r.report["floor_board"]
+    assert fb["board"] == big.spec and fb["placements"] == 4 and fb["reference_frames"] == 1
+    assert fb["plane_rms_mm"] < 1e-3 and min(fb["spread_m"]) > 1.5 and set(fb["images"]) == set(fnames)
+    assert "4 images" in r.report["world_frame"] and "'floor'" in r.report["world_frame"]
+    free = calibrate_views(det, CHARUCO, options=CalibrateOptions(k3_reach=0.0))
+    np.testing.assert_array_equal(r.rig.K, free.rig.K)
+    R_rel = r.rig.R[1:] @ r.rig.R[0].T  # camera 0 -> camera k, whatever the world frame
+    np.testing.assert_allclose(R_rel, free.rig.R[1:] @ free.rig.R[0].T, atol=1e-12)
+    with pytest.raises(UsageError, match="floor-board"):
+        CalibrateOptions(floor_board="charuco:7x5").validate()
+
+    # noise on the floor corners only (the cameras known): the world frame's tilt and heading
+    write_calibration(tmp_path / "truth.toml", rig)
+    known = CalibrateOptions(floor_board=big.spec, refine_intrinsics=False)
+    frames = [fposes[0]] * 4
+    fstems = ["floor", "floor_f1", "floor_f2", "floor_f3"]
+
+    def frame_errors(placements, stems, seed):
+        fl = synthetic_views(big, rig, placements, noise_px=0.3, seed=seed, names=stems, min_visible=0.1)
+        out = calibrate_views(det, CHARUCO, floor=fl, intrinsics=tmp_path / "truth.toml", options=known)
+        z_est, z_true = out.rig.R[0][:, 2], rig.R[0][:, 2]  # world Z in camera 0's frame
+        x_est, x_true = out.rig.R[0][:, 0], rig.R[0][:, 0]
+        return (np.degrees(np.arccos(np.clip(z_est @ z_true, -1, 1))),
+                np.degrees(np.arccos(np.clip(x_est @ x_true, -1, 1))))
+
+    one, spread, still = (np.array([frame_errors(p, n, seed) for seed in range(3)])
+                          for p, n in ((fposes[:1], fnames[:1]), (fposes, fnames), (frames, fstems)))
+    assert spread[:, 0].mean() < 0.5 * one[:, 0].mean(), (spread, one)  # tilt: the plane over metres
+    assert still[:, 1].mean() < 0.8 * one[:, 1].mean(), (still, one)  # heading: 4 frames averaged
 
 
 def test_checkerboard_reversed_corner_order(scene):

@@ -13,11 +13,14 @@ from mocap.cameras import CameraRig
 from mocap.synth.board_render import BACKGROUND, render_board_view, visible_corners
 from mocap.synth.calibration_data import (
     DEFAULT_WAND_SPACING,
+    RenderJob,
     board_close_poses,
     board_wave_poses,
     calibration_board_poses,
     floor_pose,
+    floor_poses,
     render_calibration_images,
+    render_calibration_sets,
     wand_detections,
     wand_volume,
     wand_wave,
@@ -142,7 +145,53 @@ def test_floor_pose_sets_the_world_frame():
         np.testing.assert_allclose(-rotation(pose)[:, 2], [0, 0, 1], atol=1e-12)  # face up
 
 
+def test_floor_poses_spread_over_the_floor():
+    big = parse_board("charuco:10x7:0.24:0.18:DICT_4X4_50")
+    poses, names = floor_poses(big, LO, HI, 5, seed=3)
+    assert names == ["floor", "floor_1", "floor_2", "floor_3", "floor_4"] and sorted(names) == names
+    np.testing.assert_allclose(np.concatenate(poses[0]), np.concatenate(floor_pose(big)))  # the origin's
+    P = big.object_points()
+    centres = []
+    for pose in poses:
+        X = P @ rotation(pose).T + pose[1]
+        assert np.abs(X[:, 2]).max() < 1e-12  # on the floor, face up
+        np.testing.assert_allclose(-rotation(pose)[:, 2], [0, 0, 1], atol=1e-12)
+        centres.append(X.mean(axis=0))
+    c = np.array(centres[1:])[:, :2]
+    # around the volume's floor, 0.75 of its half extents out: the plane is fixed over metres
+    np.testing.assert_allclose(np.linalg.norm((c - (LO + HI)[:2] / 2) / ((HI - LO)[:2] / 2), axis=1), 0.75)
+    assert np.ptp(c[:, 0]) > 2.0 and np.ptp(c[:, 1]) > 1.5
+    again, _ = floor_poses(big, LO, HI, 5, seed=3)
+    other, _ = floor_poses(big, LO, HI, 5, seed=4)
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(poses, again, strict=True))
+    assert not np.allclose(poses[1][1], other[1][1])
+    assert floor_poses(big, LO, HI, 1)[1] == ["floor"]
+    with pytest.raises(ValueError):
+        floor_poses(big, LO, HI, 0)
+
+
 # ------------------------------------------------------------------------------------------------ images
+def test_render_calibration_sets_same_files_as_one_set_at_a_time(tmp_path):
+    """Both sets in one camera-major pass (each camera's ray map built once): the same bytes."""
+    rig = ring_rig(n=2)
+    big = parse_board("charuco:6x4:0.3:0.22:DICT_4X4_50")
+    wave = board_wave_poses(LO, HI, 3, seed=1, spec=SPEC)
+    fposes, fnames = floor_poses(big, LO, HI, 2, seed=1)
+    jobs = [RenderJob(SPEC, wave, tmp_path / "both" / "images", 5),
+            RenderJob(big, fposes, tmp_path / "both" / "floor", 6, fnames, 0.1)]
+    calls = []
+    both = render_calibration_sets(rig, jobs, progress=lambda d, t: calls.append((d, t)))
+    assert calls[-1] == (2 * 5, 2 * 5)
+    one = render_calibration_images(SPEC, rig, wave, tmp_path / "one" / "images", seed=5)
+    two = render_calibration_images(big, rig, fposes, tmp_path / "one" / "floor", seed=6, names=fnames,
+                                    min_visible=0.1)
+    assert len(both[1]) > 0
+    for got, want in zip(both, (one, two), strict=True):
+        assert [(c, i) for c, i, _ in got] == [(c, i) for c, i, _ in want]
+        for (_, _, p), (_, _, q) in zip(got, want, strict=True):
+            assert p.read_bytes() == q.read_bytes()
+
+
 def test_render_calibration_images(tmp_path):
     rig = ring_rig()
     poses = board_wave_poses(LO, HI, 6, seed=1, spec=SPEC) + [floor_pose(SPEC)]

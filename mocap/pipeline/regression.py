@@ -17,7 +17,9 @@ __all__ = ["Case", "CASES", "SLOW_CASES", "run_case", "failures", "missing_stage
 # right (walk, jumping-jacks), ghosts < 0.1 %; solve (issue 6): joint position < 2 mm, joint angle RMSE
 # < 1 deg on truth markers with 1 mm noise (our markers are the reconstruction's: less noise, some fills);
 # calibration (issue 4): focal 0.1 %, principal point 1 px, centres 1 mm, orientations 0.02 deg.
-_RECON = [("marker_rmse_mm", "max", 0.75), ("completeness", "min", 0.99), ("ghost_fraction", "max", 0.002)]
+_RECON = [("marker_rmse_mm", "max", 0.5), ("completeness", "min", 0.99), ("ghost_fraction", "max", 0.002)]
+# with an estimated calibration the markers also carry the calibration's error (world frame, scale)
+_RECON_CALIBRATED = [("marker_rmse_mm", "max", 0.75)] + _RECON[1:]
 _SOLVE = [("joint_position_mm", "max", 3.0), ("joint_angle_rmse_deg", "max", 1.5),
           ("marker_rms_mm", "max", 2.0)]
 _LABELS = [("label_accuracy", "min", 0.998)]
@@ -54,7 +56,8 @@ CASES = {
                 window=(10.0, 13.0)),
 }
 SLOW_CASES = {
-    "walk-full": Case("walk-full", "walk", 10.0, tuple(_CALIB + _RECON + _LABELS + _SOLVE), calibration=True),
+    "walk-full": Case("walk-full", "walk", 10.0, tuple(_CALIB + _RECON_CALIBRATED + _LABELS + _SOLVE),
+                      calibration=True),
     "jumping-jacks-full": Case("jumping-jacks-full", "jumping-jacks", 10.0, tuple(_RECON + _LABELS + _SOLVE),
                                seed=1),
     "rom-full": Case("rom-full", "rom", 20.0, tuple(_RECON + [("label_accuracy", "min", 0.99)] + _SOLVE),
