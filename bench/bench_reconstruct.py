@@ -1,8 +1,9 @@
 """Benchmark: 3D reconstruction of a synthetic capture (preset walk, 8 cameras of 2048x1088, 0.2 px noise,
 occlusion, merging, dropouts and ghosts).
 
-1. Labelled triangulation (the same labelled detections for all): ours (`triangulate_labelled`, batched
-   linear + Gauss-Newton + outlier dropping, undistortion included), aniposelib's
+1. Labelled triangulation (the same labelled detections for all): ours (`triangulate_labelled` from the
+   raw pixels: undistortion, linear + Gauss-Newton + outlier dropping in compiled kernels vectorised across
+   points, on all cores; and its numpy fallback, used where numba is missing), aniposelib's
    `CameraGroup.triangulate` (undistort + JAX-vmapped SVD DLT), and a Pose2Sim-style loop (per point:
    SVD DLT on the raw pixels with the projection matrices, then while the reprojection error is above
    the threshold, try every way of dropping 1, 2, ... cameras and keep the best): points per second
@@ -11,7 +12,7 @@ occlusion, merging, dropouts and ghosts).
    skeleton): seconds per step, and the quality figures of the issue's bars, the 3D error of the
    labelled samples per frame (before temporal smoothing) and smoothed.
 
-    python bench/bench_reconstruct.py [--duration 60] [--repeats 3] [--peer-points 20000]
+    python bench/bench_reconstruct.py [--duration 60] [--repeats 3] [--peer-points 20000] [--labelled-only]
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import machine, median_time, versions, write_section  # noqa: E402
+from _report import machine, versions, write_section  # noqa: E402
 
 
 def make_capture(duration: float, cameras: int, labelled: bool, seed: int = 0):
@@ -56,12 +57,23 @@ def make_capture(duration: float, cameras: int, labelled: bool, seed: int = 0):
 
 
 def ours_labelled(rig, det, n_frames):
-    from mocap.reconstruct.triangulation import triangulate_labelled, undistort_detections
+    """From the raw pixels (``xn`` None: undistorted inside, fused into the compiled kernel)."""
+    from mocap.reconstruct.triangulation import triangulate_labelled
 
-    xn = undistort_detections(rig, det.camera, det.xy)
-    fr, lab, res, _ = triangulate_labelled(rig, det.frame, det.camera, det.label, det.xy, xn, n_frames,
+    fr, lab, res, _ = triangulate_labelled(rig, det.frame, det.camera, det.label, det.xy, None, n_frames,
                                            len(det.label_names))
     return fr, lab, res.xyz
+
+
+def timed(fn, repeats: int):
+    """(median wall seconds, median process CPU seconds) of ``repeats`` calls."""
+    walls, cpus = [], []
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def dense_views(rig, det, fr, lab, n_labels):
@@ -129,6 +141,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--peer-points", type=int, default=20000, help="points given to the Python-loop peer")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"))
+    ap.add_argument("--labelled-only", action="store_true",
+                    help="only the labelled-triangulation table, printed (nothing written)")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
 
@@ -139,13 +153,30 @@ def main() -> None:
           f"({time.perf_counter() - t:.1f} s)")
 
     # ---- labelled triangulation
-    fr, lab, xyz = ours_labelled(rig, det, F)
+    from mocap.reconstruct import triangulation
+
+    t0 = time.perf_counter()
+    fr, lab, xyz = ours_labelled(rig, det, F)  # numba: loading the compiled kernels from its cache, apart
+    t_first = time.perf_counter() - t0
+    compiled = triangulation._kernels() is not None
     n_pts = fr.size
-    c0 = time.process_time()
-    t_ours = median_time(lambda: ours_labelled(rig, det, F), args.repeats)
-    cpu_ours = (time.process_time() - c0) / args.repeats
+    reps = max(args.repeats, 9)  # fast: more runs, a steadier median on a shared machine
+    t_ours, cpu_ours = timed(lambda: ours_labelled(rig, det, F), reps)
     err_ours = rms_mm(xyz, X[fr, lab])
-    rows = [("mocap (batched LS + Gauss-Newton, outlier dropping)", n_pts, t_ours, err_ours)]
+    name = ("mocap (compiled: undistortion, LS + Gauss-Newton, outlier dropping; all cores)" if compiled
+            else "mocap (numpy; numba not installed)")
+    rows = [(name, n_pts, t_ours, err_ours)]
+    cpu_rows = [(f"{name}, CPU time of the process", cpu_ours)]
+    if compiled:
+        os.environ["MOCAP_NUMBA"] = "0"
+        try:
+            _, _, xyz_np = ours_labelled(rig, det, F)
+            t_np, cpu_np = timed(lambda: ours_labelled(rig, det, F), args.repeats)
+        finally:
+            del os.environ["MOCAP_NUMBA"]
+        rows.append(("mocap's numpy fallback (where numba is missing)", n_pts, t_np,
+                     rms_mm(xyz_np, X[fr, lab])))
+        cpu_rows.append(("mocap's numpy fallback, CPU time of the process", cpu_np))
     views = dense_views(rig, det, fr, lab, len(det.label_names))
     try:
         group = anipose_group(rig)
@@ -171,9 +202,14 @@ def main() -> None:
     for name, n, sec, err in rows:
         table.append(f"| {name} | {n} | {sec:.3f} | {n / sec:,.0f} | {ours_rate / (n / sec):.1f}x | "
                      f"{err:.3f} mm |")
-    table.append(f"| mocap, CPU time of the process | {n_pts} | {cpu_ours:.3f} (CPU) | "
-                 f"{n_pts / cpu_ours:,.0f} | | |")
+    for name, cpu in cpu_rows:
+        table.append(f"| {name} | {n_pts} | {cpu:.3f} (CPU) | {n_pts / cpu:,.0f} | | |")
+    first = (f"First call (loading numba's compiled kernels from its cache; compiling them, once, takes "
+             f"~10-40 s): {t_first:.2f} s. Medians of {reps} runs for mocap." if compiled else "")
     print("\n".join(table))
+    print(first)
+    if args.labelled_only:
+        return
 
     # ---- full unlabelled reconstruction
     from mocap.detections import Detections
@@ -239,6 +275,18 @@ def main() -> None:
     step_rows += [f"| {k} | {statistics.median(v):.2f} s |" for k, v in steps.items() if k != "total"]
     step_rows.append(f"| **total** (target < 20 s for 60 s) | **{statistics.median(totals):.2f} s** |")
     step_rows.append(f"| CPU time of the process (total) | {statistics.median(cpus):.2f} s |")
+    if res.unsmoothed is not None:  # the smoothing step's own CPU time, on the same trajectories
+        from mocap.reconstruct.options import ReconstructOptions
+        from mocap.reconstruct.smoothing import smooth_markers
+
+        o = ReconstructOptions()
+        sm_cpu = []
+        for _ in range(args.repeats):
+            c0 = time.process_time()
+            smooth_markers(res.unsmoothed, method=o.smoothing, cutoff_hz=o.smoothing_cutoff_hz,
+                           order=o.smoothing_order, min_run=o.smoothing_min_run)
+            sm_cpu.append(time.process_time() - c0)
+        step_rows.append(f"| CPU time of the smoothing step | {statistics.median(sm_cpu):.2f} s |")
     print("\n".join(step_rows))
     print("\n".join(quality))
     lines = [
@@ -258,6 +306,7 @@ def main() -> None:
         "",
         *table,
         "",
+        *([first, ""] if first else []),
         "Full unlabelled reconstruction (correspondence, triangulation, tracking, labelling with the marker "
         "set and skeleton, temporal smoothing, gap filling):",
         "",

@@ -5,6 +5,7 @@ and the numpy fallback where numba is missing."""
 from __future__ import annotations
 
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -94,7 +95,35 @@ def test_bad_indices_are_errors(rig, backend):
 
 
 def test_numpy_fallback_without_numba(monkeypatch):
-    """Where numba cannot be imported, the numpy implementation is used."""
+    """Where numba is not installed the numpy implementation is used, silently; where the kernels fail to
+    import for another reason, with a warning."""
     monkeypatch.setattr(tri, "_KERNELS", None)
-    monkeypatch.setitem(sys.modules, "mocap.reconstruct._triangulation_kernels", None)  # import fails
-    assert tri._kernels() is None
+    monkeypatch.delitem(sys.modules, "mocap.reconstruct._triangulation_kernels", raising=False)
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba fails
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert tri._kernels() is None
+    monkeypatch.setattr(tri, "_KERNELS", None)
+    monkeypatch.setitem(sys.modules, "mocap.reconstruct._triangulation_kernels", None)
+    with pytest.warns(UserWarning, match="compiled kernels unavailable"):
+        assert tri._kernels() is None
+    xy = np.array([[100.0, 200.0], [300.0, 400.0]])
+    np.testing.assert_allclose(undistort_detections(make_rig(VMIN, VMAX, n_cameras=2, seed=1), [0, 1], xy)[0],
+                               undistort_detections(make_rig(VMIN, VMAX, n_cameras=2, seed=1), [0, 0], xy)[0])
+
+
+def test_bit_identical_whatever_the_split(rig, monkeypatch):
+    """Deterministic: the same bits whatever the thread tasks and blocks a point falls in (strict IEEE
+    arithmetic: a vectorised loop and its scalar remainder compute alike)."""
+    if not HAS_NUMBA:
+        pytest.skip("numba is not installed")
+    X, uv, seen = _scene(rig, 2000, seed=7)
+    xn = views(rig, uv)
+    out = []
+    for rows, threads in ((16384, 2), (100, 2), (37, 2), (100, 1)):
+        monkeypatch.setattr(tri, "_ROWS_PER_TASK", rows)
+        monkeypatch.setattr(tri, "_n_threads", lambda t=threads: t)
+        out.append(triangulate_dense(rig, xn, seen, xy=uv, outlier_px=1.0, min_cameras=3))
+    for r in out[1:]:
+        for k in ("xyz", "residual", "n_cameras", "used", "error"):
+            np.testing.assert_array_equal(getattr(r, k), getattr(out[0], k))

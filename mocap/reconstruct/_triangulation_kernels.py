@@ -5,7 +5,8 @@ within it on blocks small enough for the CPU caches, laid out so that LLVM vecto
 across points (AVX2 / AVX-512: 4-8 points per instruction): the views of a block are gathered once into
 (C, B) arrays, and every step is a loop over the block's points, one camera at a time, without branches.
 The rare points that drop an outlier view are re-solved one at a time. Measured on the development machine
-(Zen 4), vectorised loops here run 5-6x faster than the same arithmetic point by point.
+(Zen 4): the undistortion loop runs 5.8x faster vectorised than point by point; the whole block kernel
+1.6x faster than `triangulate_rows` (point by point, only the views seen) at 5 views of 8 cameras.
 
 Camera parameters come as ``par`` (C, 10): fx, skew, cx, fy, cy, k1, k2, p1, p2, k3; ``R`` (C, 3, 3) and
 ``t`` (C, 3), world to camera. Kernels return 0, or 1 + the first row whose index is out of range.
@@ -16,10 +17,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import config, njit
 
-# no "nnan"/"ninf": NaN and inf carry meaning here (failed points, views behind a camera)
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"contract", "arcp", "nsz"}}
+# no fastmath: strict IEEE arithmetic, so that a point's result does not depend on whether it fell in a
+# vectorised loop body or its scalar remainder (FMA contraction differs): bit-identical whatever the block
+# and thread split; and NaN / inf carry meaning here (failed points, views behind a camera)
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+def jit_disabled() -> bool:
+    """NUMBA_DISABLE_JIT is set (the kernels would then be plain Python)."""
+    return bool(config.DISABLE_JIT)
+
+
 _POINT_BLOCK = 256  # points per block: ~100 KB of (C, B) arrays for 8 cameras, in L2
 _ROW_BLOCK = 2048  # detections per undistortion block
 
@@ -531,19 +541,26 @@ def triangulate_block_rows(xn, xy, V, R, t, par, iterations, outlier_px, min_cam
     err = np.empty(C)
     for b0 in range(lo, hi, B):
         nb = min(B, hi - b0)
-        for p in range(nb):  # gather, without branches (an unseen view reads row 0, and gets zeros)
+        for p in range(nb):
             for c in range(C):
-                i = V[b0 + p, c]
-                if i >= N:
+                if V[b0 + p, c] >= N:
                     return b0 + p + 1
+        for c in range(C):  # gather, without branches (an unseen view reads row 0, and gets zeros)
+            u_c, v_c, w_c, x_c, y_c = gu[c], gv[c], gw[c], gx[c], gy[c]
+            for p in range(nb):
+                i = V[b0 + p, c]
                 seen = i >= 0
                 r = i if seen else 0
-                gu[c, p] = xy[r, 0] if seen else 0.0
-                gv[c, p] = xy[r, 1] if seen else 0.0
-                gw[c, p] = 1.0 if seen else 0.0
-                if not fused:
-                    gx[c, p] = xn[r, 0] if seen else 0.0
-                    gy[c, p] = xn[r, 1] if seen else 0.0
+                u_c[p] = xy[r, 0] if seen else 0.0
+                v_c[p] = xy[r, 1] if seen else 0.0
+                w_c[p] = 1.0 if seen else 0.0
+            if not fused:
+                for p in range(nb):
+                    i = V[b0 + p, c]
+                    seen = i >= 0
+                    r = i if seen else 0
+                    x_c[p] = xn[r, 0] if seen else 0.0
+                    y_c[p] = xn[r, 1] if seen else 0.0
         if fused:
             _undistort_block(nb, gu, gv, gw, par, gx, gy, ge, 1e-8, 20)
         _linear_block(nb, gx, gy, gw, R, t, acc)

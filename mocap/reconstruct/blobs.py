@@ -6,7 +6,6 @@ each blob grown by one pixel, so the dim anti-aliased rim counts too). Pixels fo
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import numpy as np
 
 from mocap.detections import Detections
 from mocap.errors import FormatError, MocapError
+from mocap.io.images import read_image
 
 __all__ = ["detect_blobs", "read_image_frames", "image_files"]
 
@@ -83,15 +83,6 @@ def image_files(folder) -> dict[str, dict[int, Path]]:
     return out
 
 
-def _cv_reason(e) -> str:
-    """The short reason of a cv2.error (its ``err`` text, else the first line), at most 120 characters."""
-    text = str(getattr(e, "err", "") or e).strip().splitlines()
-    reason = text[-1].strip() if text else "OpenCV error"
-    if "CV_IO_MAX_IMAGE_PIXELS" in reason:
-        return "its header declares more pixels than OpenCV reads (CV_IO_MAX_IMAGE_PIXELS)"
-    return reason[:120]
-
-
 def read_image_frames(folder, camera_names, *, threshold: float | None = None, first_frame: int | None = None,
                       min_area: int = 2, max_area: int = 5000) -> Detections:
     """Detections of the blobs in every frame image under ``folder`` (``CAMERA/frame_NNNNNN.png``): camera
@@ -111,12 +102,9 @@ def read_image_frames(folder, camera_names, *, threshold: float | None = None, f
     for cam, frames in files.items():
         c = names.index(cam)
         for num, path in frames.items():
-            try:
-                img = cv2.imread(os.fspath(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
-            except cv2.error as e:  # e.g. a header declaring more pixels than CV_IO_MAX_IMAGE_PIXELS
-                raise FormatError(str(path), "cannot read the image (" + _cv_reason(e) + ")") from None
+            img, reason = read_image(path, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
             if img is None:
-                raise FormatError(str(path), "cannot read the image (not a PNG/TIFF/BMP/JPEG file?)")
+                raise FormatError(str(path), f"cannot read the image ({reason})")
             pts = detect_blobs(img, threshold=threshold, min_area=min_area, max_area=max_area)
             if num - start < 0:
                 continue

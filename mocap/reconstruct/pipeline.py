@@ -139,11 +139,13 @@ def reconstruct_points(detections: Detections, rig: CameraRig, options: Reconstr
     timings = {} if timings is None else timings
     det = align_cameras(detections, rig)
     n_frames = det.n_frames
+    labelled = det.labelled
     t = time.perf_counter()
-    xn = undistort_detections(rig, det.camera, det.xy)
+    # labelled: the compiled triangulation undistorts in the same pass (xn=None); correspondence needs
+    # the undistorted points of every detection first
+    xn = None if labelled else undistort_detections(rig, det.camera, det.xy)
     timings["undistort"] = time.perf_counter() - t
     t = time.perf_counter()
-    labelled = det.labelled
     if labelled:
         fr, lab, res, V = triangulate_labelled(rig, det.frame, det.camera, det.label, det.xy, xn, n_frames,
                                                len(det.label_names), min_cameras=opt.labelled_min_cameras,

@@ -6,16 +6,18 @@ A point has at most one view per camera, so the views are held densely: ``xn`` (
 normalised coordinates (x_cam / z_cam, y_cam / z_cam; see `undistort_detections`) and a (P, C) mask
 (`to_dense` scatters flat observations into it). World: metres, Z-up; errors in pixels.
 
-Two implementations of the same arithmetic: compiled kernels (`_triangulation_kernels`, numba: one pass per
-detection and one per point, nothing materialised in between, run on all cores by threads) where numba is
-installed, else numpy batches (whole-array expressions; about 4x slower: bound by memory traffic and the
-per-operation overhead of ~100 small array operations per batch). ``MOCAP_NUMBA=0`` forces numpy.
+Two implementations of the same arithmetic (results equal to ~1e-15 m): compiled kernels
+(`_triangulation_kernels`, numba: the views of a block of 256 points gathered once, every step vectorised
+across the block's points, on all cores by threads; ~17x faster) where numba is installed, else numpy
+batches (whole-array expressions: bound by memory traffic and the overhead of ~100 small array operations
+per batch; XLA was no faster, it did not vectorise these loops). ``MOCAP_NUMBA=0`` forces numpy.
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -29,7 +31,7 @@ __all__ = ["TriangulationResult", "undistort_detections", "triangulate_dense", "
 
 
 _KERNELS = None  # the kernels module once loaded, False where numba is missing or turned off
-_POOL = None  # (workers, ThreadPoolExecutor)
+_POOL = None  # (workers, pid, ThreadPoolExecutor)
 _ROWS_PER_TASK = 16384  # rows per thread task: big enough to make the task overhead (~50 us) negligible
 
 
@@ -42,17 +44,28 @@ def _kernels():
     if _KERNELS is None:
         try:
             k = importlib.import_module("mocap.reconstruct._triangulation_kernels")
-        except ImportError:
+            if k.jit_disabled():  # NUMBA_DISABLE_JIT: the kernels would run as Python loops
+                k = False
+        except Exception as e:  # e.g. no writable cache folder for numba: numpy will do
             k = False
+            if not (isinstance(e, ImportError) and e.name == "numba"):  # installed but broken: say why
+                warnings.warn(f"triangulation: compiled kernels unavailable ({e}); using numpy", stacklevel=2)
         _KERNELS = k
     return _KERNELS or None
 
 
 def _n_threads() -> int:
+    """The cores this process may use: its CPU affinity, capped by ``OMP_NUM_THREADS`` where set (what
+    `mocap batch` gives each worker as its share of the cores)."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        n = max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+        n = max(1, os.cpu_count() or 1)
+    try:
+        cap = int(os.environ.get("OMP_NUM_THREADS", "0"))
+    except ValueError:
+        cap = 0
+    return min(n, cap) if cap > 0 else n
 
 
 def _parallel(fn, n: int, *args) -> int:
@@ -66,9 +79,10 @@ def _parallel(fn, n: int, *args) -> int:
         return int(fn(*args, 0, n))
     tasks = max(tasks, 2 * workers)  # several tasks per worker: a core that another process slows takes fewer
     bounds = np.linspace(0, n, tasks + 1).astype(np.int64)
-    if _POOL is None or _POOL[0] != workers:
-        _POOL = (workers, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mocap-tri"))
-    futures = [_POOL[1].submit(fn, *args, int(bounds[i]), int(bounds[i + 1])) for i in range(tasks)]
+    if _POOL is None or _POOL[:2] != (workers, os.getpid()):  # a forked child has none of the threads
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mocap-tri")
+        _POOL = (workers, os.getpid(), pool)
+    futures = [_POOL[2].submit(fn, *args, int(bounds[i]), int(bounds[i + 1])) for i in range(tasks)]
     status = [int(f.result()) for f in futures]
     return next((s for s in status if s), 0)
 
