@@ -7,6 +7,7 @@ commands. Here they are captured and become the reason of the error instead.
 from __future__ import annotations
 
 import os
+import re
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -38,8 +39,15 @@ def _captured_fd2():
             os.close(saved)
 
 
+# OpenCV's log prefix: "[ WARN:0@0.160] global grfmt_png.cpp:792 readFromStreamOrBuffer " (the time
+# stamp and the source location say nothing to a user and would make messages differ run to run)
+_CV_LOG_PREFIX = re.compile(r"^\[\s*[A-Z]+:[^\]]*\]\s*(global\s+)?(\S+\.(cpp|hpp|h):\d+\s+\S+\s+)?")
+
+
 def _first_line(text: str) -> str:
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    """The decoder's first message, without OpenCV's log prefix, at most 120 characters."""
+    lines = [_CV_LOG_PREFIX.sub("", ln.strip()) for ln in text.splitlines() if ln.strip()]
+    lines = [ln for ln in lines if ln]
     return lines[0][:120] if lines else ""
 
 
