@@ -30,7 +30,11 @@ def register(sub) -> None:
     p.add_argument("--board", metavar="SPEC", help="checkerboard:COLSxROWS:SQUARE or "
                                                    "charuco:COLSxROWS:SQUARE:MARKER:DICT[:legacy] (metres)")
     p.add_argument("--floor", metavar="DIR",
-                   help="images of the board lying on the floor (sets the world frame)")
+                   help="images of the board lying on the floor (sets the world frame); several images per "
+                        "camera (floor.png, floor_1.png, ...) are several placements, the first at the "
+                        "origin")
+    p.add_argument("--floor-board", metavar="SPEC",
+                   help="the board in the --floor images, where it is not the --board board (a floor mat)")
     p.add_argument("--wand", metavar="CSV", help="2D wand detections: frame,camera,x,y[,marker]")
     p.add_argument("--wand-spacing", metavar="A,B,C", help="marker positions along the wand, metres "
                                                            "(e.g. 0,0.2,0.5)")
@@ -90,8 +94,11 @@ def run_calibrate(args) -> int:
         kw["workers"] = args.workers
     if args.equal_weights:
         kw["noise_weighting"] = False
+    if args.floor_board is not None:
+        kw["floor_board"] = args.floor_board
     if session:
-        given = [f for f, v in (("--board", args.board), ("--floor", args.floor), ("--wand", args.wand),
+        given = [f for f, v in (("--board", args.board), ("--floor", args.floor),
+                                ("--floor-board", args.floor_board), ("--wand", args.wand),
                                 ("--wand-spacing", args.wand_spacing), ("--intrinsics", args.intrinsics),
                                 ("--intrinsics-only", args.intrinsics_only)) if v]
         if given:

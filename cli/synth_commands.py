@@ -35,8 +35,13 @@ def register(sub) -> None:
     p.add_argument("--image-frames", type=int, default=24, help="frames rendered with --images (default 24)")
     p.add_argument("--board", default=None,
                    help="calibration board spec (default charuco:7x5:0.16:0.12:DICT_4X4_50)")
-    p.add_argument("--calib-poses", type=int, default=60,
-                   help="board poses: a fifth waved through the volume, the rest close to each camera (60)")
+    p.add_argument("--calib-poses", type=int, default=100,
+                   help="board poses: a fifth waved through the volume, the rest close to each camera (100)")
+    p.add_argument("--floor-board", metavar="SPEC", default=None,
+                   help="the board laid on the floor for the world frame (default "
+                        "charuco:10x7:0.24:0.18:DICT_4X4_50, a 2.4 x 1.68 m mat; 'same': the --board board)")
+    p.add_argument("--floor-positions", type=int, default=3,
+                   help="places the floor board is laid at, the first at the origin (default 3)")
     p.add_argument("--wand-duration", type=float, default=20.0, help="seconds of wand wave (default 20)")
     p.add_argument("--no-calibration", action="store_true",
                    help="no board images, floor board or wand wave (a capture-only session)")
@@ -79,13 +84,16 @@ class _Progress:
 
 
 def run_synth(args) -> int:
-    from mocap.synth.session import DEFAULT_BOARD, SynthOptions, make_session
+    from mocap.synth.session import DEFAULT_BOARD, DEFAULT_FLOOR_BOARD, SynthOptions, make_session
 
     opt = SynthOptions(motion=args.motion, markerset=args.markerset, bvh_units=args.bvh_units,
                        cameras=args.cameras, resolution=_resolution(args.resolution), duration=args.duration,
                        fps=args.fps, noise_px=args.noise_px, ghost_rate=args.ghost_rate, dropout=args.dropout,
                        labelled=args.labelled, images=args.images, image_frames=args.image_frames,
                        board=args.board or DEFAULT_BOARD, calib_poses=args.calib_poses,
+                       floor_board=(DEFAULT_FLOOR_BOARD if args.floor_board is None else
+                                    None if args.floor_board == "same" else args.floor_board),
+                       floor_positions=args.floor_positions,
                        wand_duration=args.wand_duration, calibration=not args.no_calibration,
                        seed=args.seed)
     progress = _Progress(args.quiet)

@@ -115,9 +115,33 @@ def test_session_toml_not_utf8_is_one_line_error(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
+def test_folder_mode_floor_mat_sets_the_world_frame(session, tmp_path, capsys):
+    """Folder mode with the session's floor mat (not the calibration board): --floor-board names it; the
+    estimated world frame (floor placements) puts the cameras near their true places."""
+    import tomllib
+
+    floor_board = tomllib.loads((session / "session.toml").read_text())["calibration"]["floor_board"]
+    out = tmp_path / "cal.toml"
+    cal = session / "calibration"
+    args = ["calibrate", str(cal / "images"), "--board", "charuco:7x5:0.16:0.12:DICT_4X4_50",
+            "--floor", str(cal / "floor"), "--wand", str(cal / "wand.csv"),
+            "--wand-spacing", "0,0.2,0.5", "-o", str(out), "--workers", "1"]
+    assert main(args + ["--floor-board", floor_board, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["floor"] is True
+    rig, _ = read_calibration(out)
+    truth, _ = read_calibration(session / "truth" / "calibration.toml")
+    assert np.linalg.norm(rig.centers - truth.centers, axis=1).max() < 0.02  # raw: in the floor's frame
+    # a bad spec is a usage error naming the option
+    assert main(args + ["--floor-board", "charuco:nonsense", "--force"]) == 2
+    assert "floor" in capsys.readouterr().err
+
+
 def test_session_rejects_input_flags(session, capsys):
     assert main(["calibrate", str(session), "--board", "checkerboard:4x7:0.06", "-o", "x.toml"]) == 2
     assert "session.toml" in capsys.readouterr().err
+    assert main(["calibrate", str(session), "--floor-board", "checkerboard:4x7:0.06"]) == 2
+    assert "--floor-board" in capsys.readouterr().err
 
 
 def test_bundled_sample_session_few_board_views():
@@ -140,19 +164,66 @@ def test_bundled_sample_session_few_board_views():
 @pytest.mark.slow
 def test_default_session_accuracy(tmp_path):
     """The issue's setting: `mocap synth` defaults (8 cameras, 2048x1088, board wave and close views, wand,
-    floor), a 1 s capture: every bar is met here (fx 0.008 %, principal point 0.31 px, centres 0.65 mm and
-    orientations 0.0097 deg raw); on the 10 s sessions of seeds 0 and 1 the raw centres are 1.9-2.3 mm, the
-    floor frame's tilt (docs/calibration.md, "Measured accuracy")."""
-    from mocap.calibrate import calibrate_session
+    the floor board at three places), a 1 s capture: every bar is met here, raw (docs/calibration.md,
+    "Measured accuracy", for the numbers of this and of the 10 s sessions of seeds 0 and 1). Then the wand
+    alone with nominal intrinsics 3 % off (the truth's focal lengths x 1.03): centres within 2 mm after
+    the best rigid alignment (without a floor the world frame is arbitrary; the wand gives the scale)."""
+    from mocap.calibrate import calibrate, calibrate_session
     from mocap.calibrate.extrinsics import rotation_angle
+    from mocap.cameras import CameraRig
+    from mocap.io.calibration_toml import write_calibration
+    from mocap.pipeline.evaluate import umeyama
     from mocap.synth.session import SynthOptions, make_session
 
     make_session(tmp_path / "s", SynthOptions(duration=1.0))
     r = calibrate_session(tmp_path / "s")
     truth, _ = read_calibration(tmp_path / "s" / "truth" / "calibration.toml")
     rig = r.rig
+    assert r.report["floor_board"]["placements"] == 3
     assert np.abs(rig.K[:, 0, 0] / truth.K[:, 0, 0] - 1).max() < 1e-3  # the bar: 0.1 %
     assert r.report["wand_rms_px"] < 1.2 * np.sqrt(2) * 0.2  # the bar: 1.2 x the injected noise
-    assert np.linalg.norm(rig.K[:, :2, 2] - truth.K[:, :2, 2], axis=1).max() < 1.0  # the bar (0.31 px)
-    assert np.linalg.norm(rig.centers - truth.centers, axis=1).max() < 0.0015  # raw, 0.65 mm here
-    assert np.degrees(rotation_angle(rig.R, truth.R)).max() < 0.02  # the bar (0.0097 deg)
+    assert np.linalg.norm(rig.K[:, :2, 2] - truth.K[:, :2, 2], axis=1).max() < 1.0  # the bar
+    assert np.linalg.norm(rig.centers - truth.centers, axis=1).max() < 0.001  # the bar, raw
+    assert np.degrees(rotation_angle(rig.R, truth.R)).max() < 0.02  # the bar, raw
+
+    K = truth.K.copy()
+    K[:, 0, 0] *= 1.03
+    K[:, 1, 1] *= 1.03
+    write_calibration(tmp_path / "nominal.toml", CameraRig(truth.names, truth.sizes, K, truth.dist,
+                                                           np.zeros((8, 3)), np.zeros((8, 3))))
+    w = calibrate(None, None, wand=tmp_path / "s" / "calibration" / "wand.csv", wand_spacing=(0.0, 0.2, 0.5),
+                  intrinsics=tmp_path / "nominal.toml")
+    assert w.report["initialised_from"] == "wand" and w.report["intrinsics_refined"]
+    _, Q, t = umeyama(w.rig.centers, truth.centers, scale=False)
+    aligned = w.rig.centers @ Q.T + t
+    assert np.linalg.norm(aligned - truth.centers, axis=1).max() < 0.002  # the bar
+    assert np.abs(w.rig.K[:, 0, 0] / truth.K[:, 0, 0] - 1).max() < 1e-3  # from 3 % off
+
+
+def test_damaged_images_are_named_and_the_decoders_stay_quiet(tmp_path):
+    """Damaged PNGs: the decoders' own messages (libpng's) never reach the terminal; the one-line error
+    says how many images could not be read and names them."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import cv2
+
+    cam = tmp_path / "imgs" / "cam01"
+    cam.mkdir(parents=True)
+    img = np.random.default_rng(0).integers(0, 256, (120, 160), dtype=np.uint8)
+    data = bytearray(cv2.imencode(".png", img)[1].tobytes())
+    bad = bytearray(data)
+    bad[40] ^= 0xFF  # inside the first IDAT chunk: libpng complains on stderr
+    (cam / "a.png").write_bytes(bytes(bad))
+    (cam / "b.png").write_bytes(bytes(data[: len(data) // 2]))
+    (cam / "c.png").write_bytes(bytes(data))  # readable, no board
+    r = subprocess.run([sys.executable, "-m", "cli.main", "calibrate", str(tmp_path / "imgs"), "--board",
+                        "checkerboard:9x6:0.1", "-o", str(tmp_path / "cal.toml"), "--intrinsics-only",
+                        "--workers", "1"], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "libpng" not in r.stderr and "2 of them unreadable" in lines[0] and "cam01/a" in lines[0]
+    assert not (tmp_path / "cal.toml").exists()

@@ -63,12 +63,13 @@ def test_noise_floor_and_accuracy(scene):
                             min_visible=0.1)
     r = calibrate_views(det, CHARUCO, floor=floor)
     # 2D RMS of N(0, noise) per axis is sqrt(2) noise, less the parameters' share of the degrees of freedom
-    assert 0.8 * np.sqrt(2) * noise < r.report["board_rms_px"] < 1.2 * np.sqrt(2) * noise
-    # the floor board only sets the world frame (fitted with the cameras held): here, where a board-only
-    # wave leaves the cameras loose, it fits them less well; adjusted with them it is more calibration data
-    assert r.report["floor_rms_px"] > r.report["board_rms_px"]
-    joint = calibrate_views(det, CHARUCO, floor=floor, options=CalibrateOptions(floor_in_adjustment=True))
-    assert 0.8 * np.sqrt(2) * noise < joint.report["error_px"] < 1.2 * np.sqrt(2) * noise
+    assert r.report["error_px"] < 1.2 * np.sqrt(2) * noise
+    assert r.report["error_px"] > 0.8 * np.sqrt(2) * noise
+    # the floor fitted afterwards with the cameras held: the board views alone are at the noise floor; here,
+    # where a board-only wave leaves the cameras loose, the floor fits them less well
+    held = calibrate_views(det, CHARUCO, floor=floor, options=CalibrateOptions(floor_in_adjustment=False))
+    assert 0.8 * np.sqrt(2) * noise < held.report["board_rms_px"] < 1.2 * np.sqrt(2) * noise
+    assert held.report["floor_rms_px"] > 1.5 * held.report["board_rms_px"]
     # the noise levels the adjustment weighted by (from the first pass, intrinsics still from
     # calibrateCamera): about the injected noise per axis
     levels = [c["noise_px"]["board"] for c in r.report["cameras"]]
@@ -147,11 +148,10 @@ def _floor_frame_bound_deg(rig, noise_px):
 
 
 def test_floor_frame_at_the_floor_boards_noise_bound(scene, tmp_path):
-    """The world frame comes from the floor board fitted to its corners with the cameras held (after their
-    adjustment): with the lenses known, its orientation error is at the bound of the floor corners' own
-    noise (a 1.1 m board seen at grazing angles from 3-5 m: 0.035 deg with 0.1 px here; a 0.01 deg tilt
-    moves a camera 5 m away by 0.9 mm), and what is left after the best rigid alignment is the rig's own
-    error."""
+    """The world frame comes from the floor board adjusted jointly with every camera: with the lenses known,
+    its orientation error is at the bound of the floor corners' own noise (a 1.1 m board seen at grazing
+    angles from 3-5 m: 0.035 deg with 0.1 px here; a 0.01 deg tilt moves a camera 5 m away by 0.9 mm), and
+    what is left after the best rigid alignment is the rig's own error."""
     from mocap.io.calibration_toml import write_calibration
 
     rig, poses = scene
@@ -177,10 +177,12 @@ def test_floor_frame_at_the_floor_boards_noise_bound(scene, tmp_path):
 
 
 def test_world_frame_from_several_floor_placements(scene, tmp_path):
-    """A floor board of its own spec laid at several places: exact without noise; the cameras are those
-    of the calibration without a floor (it only sets the world frame); with noise on the floor corners,
-    the plane through all placements tilts less than one board, and frames of the board lying still at
-    the origin average its origin and X."""
+    """A floor board of its own spec laid at several places: exact without noise; fitted with the cameras
+    held (``floor_in_adjustment = false``) the cameras are those of the calibration without a floor; with
+    noise on the floor corners, the plane through all placements tilts less than one board, and frames of
+    the board lying still at the origin average its origin and X."""
+    from dataclasses import replace
+
     from mocap.io.calibration_toml import write_calibration
 
     rig, poses = scene
@@ -196,16 +198,18 @@ def test_world_frame_from_several_floor_placements(scene, tmp_path):
     assert fb["board"] == big.spec and fb["placements"] == 4 and fb["reference_frames"] == 1
     assert fb["plane_rms_mm"] < 1e-3 and min(fb["spread_m"]) > 1.5 and set(fb["images"]) == set(fnames)
     assert "4 images" in r.report["world_frame"] and "'floor'" in r.report["world_frame"]
+    held = calibrate_views(det, CHARUCO, floor=floor, options=replace(opt, floor_in_adjustment=False))
+    assert _errors(held.rig, rig)["centre"] < 1e-5
     free = calibrate_views(det, CHARUCO, options=CalibrateOptions(k3_reach=0.0))
-    np.testing.assert_array_equal(r.rig.K, free.rig.K)
-    R_rel = r.rig.R[1:] @ r.rig.R[0].T  # camera 0 -> camera k, whatever the world frame
+    np.testing.assert_array_equal(held.rig.K, free.rig.K)
+    R_rel = held.rig.R[1:] @ held.rig.R[0].T  # camera 0 -> camera k, whatever the world frame
     np.testing.assert_allclose(R_rel, free.rig.R[1:] @ free.rig.R[0].T, atol=1e-12)
     with pytest.raises(UsageError, match="floor-board"):
         CalibrateOptions(floor_board="charuco:7x5").validate()
 
     # noise on the floor corners only (the cameras known): the world frame's tilt and heading
     write_calibration(tmp_path / "truth.toml", rig)
-    known = CalibrateOptions(floor_board=big.spec, refine_intrinsics=False)
+    known = CalibrateOptions(floor_board=big.spec, refine_intrinsics=False, floor_in_adjustment=False)
     frames = [fposes[0]] * 4
     fstems = ["floor", "floor_f1", "floor_f2", "floor_f3"]
 

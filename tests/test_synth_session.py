@@ -106,6 +106,8 @@ def run(*args):
     (["--resolution", "big"], 2, "--resolution"),
     (["--board", "charuco:1x1"], 2, "--board"),
     (["--motion", "dance"], 2, "--motion"),
+    (["--floor-board", "charuco:2x2"], 2, "floor_board"),
+    (["--floor-positions", "0"], 2, "floor_positions"),
     (["--motion", "{bad}"], 1, "bad.bvh:1"),
     (["--markerset", "{ms}"], 1, "Nope"),
 ])

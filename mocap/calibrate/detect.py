@@ -185,11 +185,10 @@ def _image_task(args):
     path, spec, min_corners, max_blur, grazing = args
     import cv2
 
+    from mocap.io.images import read_image
+
     cv2.setNumThreads(1)
-    try:
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    except (cv2.error, MemoryError):  # e.g. a header declaring more pixels than OpenCV will allocate
-        img = None
+    img, _ = read_image(path, cv2.IMREAD_GRAYSCALE)  # damaged files: no decoder messages on the terminal
     if img is None:
         return str(path), None, None, None, "unreadable"
     ids, xy, status = detect_board(img, spec, min_corners=min_corners, max_blur=max_blur, grazing=grazing)

@@ -36,7 +36,7 @@ class CalibrateOptions:
     noise_weighting: bool = True  # re-solve with residuals / their noise level per camera x kind
     robust_scale_sigma: float = 3.0  # where the robust loss bends in the weighted adjustment (sigmas)
     max_iterations: int = 100  # bundle adjustment function evaluations
-    floor_in_adjustment: bool = False  # True: the floor board's corners also adjust the cameras
+    floor_in_adjustment: bool = True  # False: the floor board is fitted afterwards with the cameras held
     floor_board: str | None = None  # the board spec of the floor images when not the calibration board's
     k3_reach: float = 0.6  # fit k3 only for cameras whose points reach this fraction of the image radius
     wand_stride: int = 1  # use every n-th wand frame
@@ -96,13 +96,22 @@ def _parse_board(board):
         raise UsageError(f"--board: {e}") from None
 
 
-def _no_board_error(spec, where, n_images):
+def _no_board_error(spec, where, n_images, unreadable=()):
+    """The error for images where the board is never found; ``unreadable``: names of the images that could
+    not be decoded (said first: a folder of damaged files is not a wrong board spec)."""
+    unreadable = list(unreadable)
+    if unreadable:
+        more = f" and {len(unreadable) - 3} more" if len(unreadable) > 3 else ""
+        shown = ", ".join(unreadable[:3]) + more
+        bad = f" ({len(unreadable)} of them unreadable: {shown})"
+    else:
+        bad = ""
     hint = ("COLSxROWS counts inner corners of a checkerboard (a board of 8x5 squares is 7x4)"
             if spec.kind == "checkerboard" else
             "COLSxROWS counts squares, MARKER and DICT must match the print; a board printed with OpenCV "
             f"before 4.6 needs the legacy flag ({spec.spec}:legacy)" if not spec.legacy else
             "COLSxROWS counts squares; the board may not be a legacy-pattern print (drop :legacy)")
-    return MocapError(f"{where}: board {spec.spec} not found in any of {n_images} images; {hint}")
+    return MocapError(f"{where}: board {spec.spec} not found in any of {n_images} images{bad}; {hint}")
 
 
 def _rms(r) -> float:
@@ -258,7 +267,8 @@ def calibrate(images_dir, board, *, floor_dir=None, wand=None, wand_spacing=None
                          min_corners=opt.min_corners, max_blur=opt.max_blur, video_frames=opt.video_frames)
         n_img = sum(c.images for c in det.values())
         if sum(len(c.views) for c in det.values()) == 0 and wand is None:
-            raise _no_board_error(spec, images_dir, n_img)
+            bad = [f"{c}/{v}" for c, cd in det.items() for v in cd.skipped.get("unreadable", [])]
+            raise _no_board_error(spec, images_dir, n_img, bad)
     else:
         names = list(_read_intrinsics(intrinsics, []).names)
     floor_det = None
@@ -479,7 +489,8 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
                              + " | ".join(", ".join(names[i] for i in g) for g in groups)
                              + " (wave the board where cameras of different groups see it at once, or add "
                                "a wand)")
-    # ---- floor board: every floor image (stem) is a placement, one more board pose in the adjustment
+    # ---- floor board: every floor image (stem) is a placement, a board pose fitted after the adjustment
+    # with the cameras held (in it with floor_in_adjustment)
     floor_cams: dict[str, int] = {}  # pose name -> cameras that found it
     floor_best: dict[str, int] = {}  # pose name -> the camera that found most of its corners
     if floor is not None:
@@ -697,25 +708,31 @@ def calibrate_views(det: dict, board, *, names=None, floor: dict | None = None, 
     wr = info["wand_residuals"]
     all_r = np.concatenate([br, wr]) if len(wr) else br
     err = _rms(all_r)
+    on_floor = kinds_all == 1
     for i in range(C):
         rc = report_cams[i]
-        mb = board_obs.cam == i if board_obs is not None else np.zeros(0, bool)
+        mc = board_obs.cam == i if board_obs is not None else np.zeros(0, bool)
+        mb, mf = mc & ~on_floor, mc & on_floor
         mw = wand_obs.cam == i if wand_obs is not None else np.zeros(0, bool)
         rc["board_points"] = int(mb.sum())
         rc["board_rms_px"] = _rms(br[mb]) if mb.any() else None
+        rc["floor_points"] = int(mf.sum())
+        rc["floor_rms_px"] = _rms(br[mf]) if mf.any() else None
         rc["wand_points"] = int(mw.sum())
         rc["wand_rms_px"] = _rms(wr[mw]) if mw.any() else None
         if noise is not None:  # the noise levels the adjustment weighted by (px)
             rc["noise_px"] = {k: noise[2][3 * i + j] for j, k in enumerate(("board", "floor", "wand"))
                               if 3 * i + j in noise[2]}
-        rc["rms_px"] = _rms(np.concatenate([br[mb], wr[mw]]))
+        rc["rms_px"] = _rms(np.concatenate([br[mc], wr[mw]]))
         rc["fx"], rc["fy"], rc["cx"], rc["cy"] = (float(x) for x in cams_f[i, 6:10])
         rc["reach"] = float(reach[i])
         rc["center_m"] = [float(x) for x in rig.centers[i]]
     timings["total"] = time.perf_counter() - t0
     report = {
         "cameras": report_cams, "error_px": err,
-        "board_rms_px": _rms(br) if len(br) else None, "wand_rms_px": _rms(wr) if len(wr) else None,
+        "board_rms_px": _rms(br[~on_floor]) if (~on_floor).any() else None,
+        "floor_rms_px": _rms(br[on_floor]) if on_floor.any() else None,
+        "wand_rms_px": _rms(wr) if len(wr) else None,
         "board_views": len([v for v in pose_names if not _is_floor(v)]),
         "wand_frames": int(len(wand_frames)), "wand_ends_flipped": int(n_flipped),
         "initialised_from": init_by, "root_camera": names[root], "world_frame": world,
@@ -758,8 +775,9 @@ def _session_options(session_dir) -> CalibrateOptions:
 
 def calibrate_session(session_dir, options: CalibrateOptions | None = None) -> CalibrationResult:
     """Calibrate from ``session.toml``'s ``[calibration]`` table: ``board``, ``images``, ``floor``, ``wand``,
-    ``wand_spacing``, optionally ``intrinsics`` (paths relative to the session) and option fields of
-    `CalibrateOptions` by name (used when ``options`` is None)."""
+    ``wand_spacing``, optionally ``intrinsics`` (paths relative to the session), ``floor_board`` (always
+    read: it describes the floor images) and option fields of `CalibrateOptions` by name (used when
+    ``options`` is None)."""
     root, path, cal = _session_table(session_dir)
 
     def rel(key):
@@ -772,6 +790,11 @@ def calibrate_session(session_dir, options: CalibrateOptions | None = None) -> C
 
     if options is None:
         options = _session_options(session_dir)
+    elif options.floor_board is None and cal.get("floor_board") is not None:
+        from dataclasses import replace  # the floor's board is an input of the session, options or not
+
+        options = replace(options, floor_board=cal["floor_board"])
+        options.validate()
     images = rel("images")
     floor = rel("floor")
     if floor is not None and not floor.is_dir():

@@ -3,7 +3,7 @@
     SESSION/
       session.toml                 # fps, units, up, board spec, wand spacing, what is where
       calibration/images/CAM/*.png # the board waved through the volume and close to each camera
-      calibration/floor/CAM/*.png  # the board lying on the floor (its origin corner is the world origin)
+      calibration/floor/CAM/*.png  # the floor board at several places (floor.png's corner 0: the origin)
       calibration/wand.csv         # 2D wand detections: frame,camera,x,y[,marker]
       capture/detections.csv       # 2D marker centroids: frame,camera,x,y[,label]
       capture/images/CAM/*.png     # with images=True: infrared-style frames of the first frames
@@ -52,7 +52,7 @@ class SynthOptions:
     images: bool = False
     image_frames: int = 24
     board: str = DEFAULT_BOARD
-    calib_poses: int = 60  # board poses: a fifth waved through the volume, the rest close to each camera
+    calib_poses: int = 100  # board poses: a fifth waved through the volume, the rest close to each camera
     wand_duration: float = 20.0
     floor_board: str | None = DEFAULT_FLOOR_BOARD  # None: the calibration board lies on the floor
     floor_positions: int = 3  # floor placements: the first at the origin, the others across the floor
@@ -309,6 +309,7 @@ def _calibration_data(root, opt, board, floor_board, rig, vmin, vmax, fps, timin
     """Board images (waved through the volume, then close to each camera), the floor board (at the origin,
     then at ``floor_positions - 1`` more places across the floor) and the wand wave through the space the
     cameras look into."""
+    from mocap.io.wand_csv import write_wand_csv
     from mocap.synth.calibration_data import (
         DEFAULT_WAND_SPACING,
         RenderJob,
@@ -318,7 +319,6 @@ def _calibration_data(root, opt, board, floor_board, rig, vmin, vmax, fps, timin
         wand_detections,
         wand_volume,
         wand_wave,
-        write_wand_csv,
     )
 
     t = time.perf_counter()
