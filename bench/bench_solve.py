@@ -173,6 +173,7 @@ def main(argv=None) -> int:
         rows.append((label + ": whole call", F / wall, last.report["marker_rms_m"], err))
         reports[label] = (last, wall)
     last, solve_s = reports["mocap solve, smooth_window=0 (per-frame IK only)"]
+    default_s = reports["mocap solve, defaults (per-frame IK + temporal pass)"][1]
     ratio = None
     if not args.no_opensim:
         with tempfile.TemporaryDirectory() as d:
@@ -180,6 +181,7 @@ def main(argv=None) -> int:
         os_err = np.linalg.norm(os_world - truth_world[: os_world.shape[0]], axis=-1).mean()
         rows.append(("OpenSim InverseKinematicsTool (ball joints)", os_world.shape[0] / os_s, os_rms, os_err))
         ratio = (F / solve_s) / (os_world.shape[0] / os_s)
+        ratio_default = (F / default_s) / (os_world.shape[0] / os_s)
         cpu["OpenSim"] = opensim_cpu[-1]
     lines = [
         f"Machine: {machine()}; {versions('numpy', 'jax', 'jaxlib', 'opensim')}.",
@@ -202,7 +204,8 @@ def main(argv=None) -> int:
                  + "; ".join(f"{k}: {v:.2f} s, {F / v:,.0f} frames per CPU-second" for k, v in cpu.items())
                  + ".")
     if ratio is not None:
-        lines.append(f"Ratio (mocap per-frame IK, whole call / OpenSim frames per second): {ratio:.1f}x.")
+        lines.append(f"Ratio (mocap whole call / OpenSim frames per second): defaults {ratio_default:.1f}x, "
+                     f"per-frame IK only {ratio:.1f}x.")
     print("\n".join(lines))
     if not args.no_write:
         write_section(ROOT / "docs" / "benchmarks.md", "## Solving: IK (bench/bench_solve.py)", lines)

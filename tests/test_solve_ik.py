@@ -198,3 +198,21 @@ def test_no_parameters_and_no_frames():
     model = build_model(sk, [0], [[0.1, 0, 0]])
     empty = solve_frames(model, np.zeros((0, 1, 3)), np.zeros((0, 2, 4)), np.zeros((0, 0, 3)))
     assert empty.rotations.shape == (0, 2, 4)
+
+
+def test_settings_do_not_recompile(problem):
+    """Every setting is a runtime argument: a solver compiled once serves any robust scale, priors,
+    limit weight, tolerances and temporal weights (only the model's topology and the chunk shape key it)."""
+    from mocap.solve.ik import IKOptions, _compiled, solve_frames
+
+    sk, ms, model = problem
+    mo = make_motion("walk", duration=0.2)
+    x = marker_positions(mo, ms)
+    base = solve_frames(model, x, mo.rotations, mo.positions, IKOptions())
+    misses = _compiled.cache_info().misses
+    other = IKOptions(robust_scale=float("inf"), rest_prior=1e-2, limit_weight=0.5, move_tol=1e-6,
+                      x_tol=1e-9, smooth_weight=0.1, smooth_translation_weight=0.1, initial_lambda=1e-3,
+                      first_iterations=4, more_iterations=1, max_iterations=9)
+    res = solve_frames(model, x, mo.rotations, mo.positions, other, reference=(mo.rotations, mo.positions))
+    assert _compiled.cache_info().misses == misses and res.compile_s == 0.0
+    assert base.converged.all() and res.converged.all()

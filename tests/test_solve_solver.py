@@ -197,3 +197,16 @@ def test_rest_pose_fallback_start(subject, walk):
     assert res.report["initial"].startswith("rest pose")
     assert joint_error(res, walk).mean() < 2e-3
     assert res.report["frames_not_converged"] == []
+
+
+def test_savgol_matches_scipy():
+    """The temporal pass's numpy Savitzky-Golay (cubic, mode "interp") against scipy's."""
+    from scipy.signal import savgol_filter
+
+    from mocap.solve.solver import _savgol_cubic
+
+    rng = np.random.default_rng(0)
+    for n, w in [(1201, 15), (5, 5), (16, 15), (40, 7)]:
+        x = rng.normal(size=(n, 3, 4)).cumsum(axis=0)
+        ref = savgol_filter(x, w, 3, axis=0, mode="interp")
+        assert np.abs(_savgol_cubic(x, w) - ref).max() < 1e-11 * max(1.0, np.abs(ref).max())

@@ -20,8 +20,9 @@ anatomical angles outside their range) and an optional temporal prior (towards a
 Speed: the normal equations (D x D, D the number of parameters) are formed in closed form from per-joint
 subtree moments of the markers (no Jacobian matrix is built; every static placement is a gather or a mask,
 never a scatter) and solved per frame by Cholesky; frames are batched with ``vmap`` in chunks of fixed
-size (one compiled solver per model and chunk size, cached by ``jax``'s persistent compilation cache
-across runs). Each call runs up to a given number of iterations in a while loop that stops when every
+size, several chunks per call (one compiled solver per model topology and chunk shape, cached by ``jax``'s
+persistent compilation cache across runs; every setting is a runtime argument, so changing one does not
+recompile). Each chunk runs up to a given number of iterations in a while loop that stops when every
 frame of the chunk has converged; the driver (`solve_frames`) re-runs only the frames that have not
 converged, so a take costs what its typical frame needs, not what its slowest frame needs.
 """
@@ -77,16 +78,20 @@ class IKOptions:
     smooth_weight / smooth_translation_weight: weights (m / rad, dimensionless) of the temporal prior
     towards the reference pose (`solve_frames`' ``reference``), 0 when none.
     first_iterations: iterations every frame gets; then frames that have not converged get
-    ``more_iterations`` at a time, up to ``max_iterations`` in all.
+    ``more_iterations`` at a time, up to ``max_iterations`` in all (3 then 2: most frames converge in
+    2 or 3, and a chunk runs as long as its slowest frame).
     move_tol: converged when an accepted step moves the markers by less than this (m, RMS over the
-    weighted markers, from the linearisation);
+    weighted markers, from the linearisation; 0.1 mm, a tenth of typical marker noise: the next step
+    would move them by micrometres. With 1e-5 most frames took a third iteration to find that out, for
+    joint positions within 1 um of these);
     x_tol: or when its largest component is below this (rad or m).
     initial_lambda: the Marquardt damping of the first step, relative to diag(H). Small (1e-6): the
     start (segment frames) is close, and with 1e-3 the damping, larger than H's smallest eigenvalues
     (a twist that few markers see, the split of a rotation between neighbouring joints), slowed those
     directions down: 5.5 iterations per frame instead of 3.2, for the same solution. A far start (the
     rest pose) wants 1e-3: a rejected step costs an iteration.
-    chunk: frames per compiled batch; small_chunk the batch of the frames that need more iterations.
+    chunk: frames per compiled batch; small_chunk the batch of the frames that need more iterations;
+    chunks_per_call: batches run one after the other in one call of the compiled solver.
     16 to 64 frames run equally fast on CPU (128 about 20 % slower, 512 much slower: the working set
     leaves the cache), and with both 32 a take compiles one shape only.
     """
@@ -96,13 +101,14 @@ class IKOptions:
     limit_weight: float = 0.1
     smooth_weight: float = 0.0
     smooth_translation_weight: float = 0.0
-    first_iterations: int = 5
-    more_iterations: int = 3
+    first_iterations: int = 3
+    more_iterations: int = 2
     max_iterations: int = 60
-    move_tol: float = 1e-5
+    move_tol: float = 1e-4
     x_tol: float = 1e-8
     chunk: int = 32
     small_chunk: int = 32
+    chunks_per_call: int = 8
     initial_lambda: float = 1e-6
 
 
@@ -347,9 +353,10 @@ def _build(model: IKModel, opts: IKOptions | None, use_smooth: bool) -> dict:
     rot_f = np.asarray(rot_np, dtype=np.float64)[:, None]
     # Markers on each joint's subtree, as a (J, M) matrix: subtree sums of per-marker moments.
     sub_jm = np.asarray(anc[model.marker_joints].T, dtype=np.float64)
-    # Priors: each rotation parameter's row of its joint's prior Jacobian (J, K, 3 slots) is gathered
-    # (index 3J: a zero row), and the prior's part of H is (D, K) @ (K, D) masked to same-joint pairs (a
-    # (D, D) gather of the joints' 3x3 blocks was 6 % of an iteration).
+    # Priors: gvec is each rotation parameter's index into the (J * 3 slots) per-joint vectors (3J: a zero
+    # entry); slot_is[s, e] is 1 where parameter e is its joint's slot s (the prior's part of H is spread
+    # elementwise from these, see linearise: a (D, D) gather of the joints' 3x3 blocks was 6 % of an
+    # iteration).
     gvec = np.asarray(np.where(rot_np, dj_np * 3 + model.dof_slot, 3 * J))
     slot_is = np.asarray((model.dof_slot[None, :] == np.arange(3)[:, None]) & rot_np[None, :], np.float64)
     is_trans = np.asarray(~rot_np, dtype=np.float64)
@@ -528,10 +535,9 @@ def _build(model: IKModel, opts: IKOptions | None, use_smooth: bool) -> dict:
         h, g = linearise(q, t, aux, qref, tref, geom)
         return cost, h, g, aux[0]
 
-    def iterate(q, t, lam, cost, aux, done, iters, obs, w, qref, tref, geom):
-        """One LM iteration of one frame (a frame already ``done`` is left as it is). One forward
-        kinematics per iteration: the trial point's evaluation becomes the next linearisation point when
-        the step is accepted."""
+    def propose(q, t, lam, aux, w, qref, tref, geom):
+        """The LM step of one frame from (q, t) (evaluated: ``aux``): the trial point, and how far the
+        step moves the markers (RMS, from the linearisation) and its largest component."""
         wsum = jnp.maximum(jnp.sum(w), 1e-12)
         h, g = linearise(q, t, aux, qref, tref, geom)
         hd = jnp.diagonal(h)
@@ -542,51 +548,82 @@ def _build(model: IKModel, opts: IKOptions | None, use_smooth: bool) -> dict:
         step = -jax.scipy.linalg.cho_solve((chol, True), g)
         step = jnp.where(jnp.isfinite(step), step, 0.0)
         qn, tn = update(q, t, aux[0], step)
-        cn, auxn = evaluate(qn, tn, obs, w, qref, tref, geom)
-        accept = (cn <= cost) & jnp.isfinite(cn) & ~done
-        # Converged when the step moves the markers by less than move_tol (RMS, from the linearisation):
-        # a weakly determined direction (an unobservable twist) that creeps on does not keep a frame
-        # going. Or when the step is tiny in every parameter. step' H step from the system solved,
-        # (H + diag(damp)) step = -g: no product with H.
+        # step' H step from the system solved, (H + diag(damp)) step = -g: no product with H.
         moved = jnp.sqrt(jnp.maximum(-(step @ g) - jnp.sum(damp * step * step), 0.0) / wsum)
-        small = (moved < geom[2][5]) | (jnp.max(jnp.abs(step)) < geom[2][6])
-        conv = (accept & small) | (lam > 1e12)
+        return qn, tn, moved, jnp.max(jnp.abs(step))
+
+    def judge(q, t, lam, cost, aux, done, iters, qn, tn, moved, big, first, obs, w, qref, tref, geom):
+        """Evaluate the trial point (qn, tn) of one frame and accept it when the cost goes down (always
+        the first, the starting point itself). One forward kinematics per iteration: the trial point's
+        evaluation becomes the next linearisation point. A frame already ``done`` is left as it is."""
+        cn, auxn = evaluate(qn, tn, obs, w, qref, tref, geom)
+        accept = ((cn <= cost) & jnp.isfinite(cn) & ~done) | first
+        # Converged when the step moves the markers by less than move_tol: a weakly determined direction
+        # (an unobservable twist) that creeps on does not keep a frame going. Or when the step is tiny in
+        # every parameter.
+        small = (moved < geom[2][5]) | (big < geom[2][6])
+        conv = (accept & small & ~first) | (lam > 1e12)
         q, t, cost, aux = jax.tree_util.tree_map(lambda new, old: jnp.where(accept, new, old),
                                                  (qn, tn, cn, auxn), (q, t, cost, aux))
-        lam = jnp.where(done, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
-        iters = iters + jnp.where(done, 0, 1)
+        keep = done | first
+        lam = jnp.where(keep, lam, jnp.where(accept, jnp.maximum(lam / 3.0, 1e-10), lam * 4.0))
+        iters = iters + jnp.where(keep, 0, 1)
         return q, t, lam, cost, aux, done | conv, iters
 
     # vmap inside the loop, not around it: a vmapped while loop is traced and batched again until its
     # carry's batching settles (about three traces of the body; tracing was most of the time to load the
-    # solver from the persistent cache). Same semantics: the loop runs until every frame of the chunk
-    # has converged (or n_iter), so a chunk of easy frames stops early.
-    b_eval = jax.vmap(evaluate, in_axes=(0, 0, 0, 0, 0, 0, None))
-    b_iter = jax.vmap(iterate, in_axes=(0,) * 11 + (None,))
+    # solver from the persistent cache). And the loop evaluates first, then proposes the next step, so
+    # that the evaluation is traced once (the starting point is the first "trial"). Same semantics: the
+    # loop runs until every frame of the chunk has converged (or n_iter iterations), so a chunk of easy
+    # frames stops early.
+    b_judge = jax.vmap(judge, in_axes=(0,) * 11 + (None,) + (0,) * 4 + (None,))
+    b_propose = jax.vmap(propose, in_axes=(0,) * 7 + (None,))
+    n_prior = 3 + 3 * use_smooth + 3 * use_limits  # prior residuals per joint
+    M = model.n_markers
 
     def solve_chunk(q, t, obs, w, qref, tref, n_iter, lam0, geom):
         """Up to n_iter LM iterations of a chunk of frames (leading axis): q, t, lam, cost, done, iters."""
-        cost, aux = b_eval(q, t, obs, w, qref, tref, geom)
-        done = jnp.zeros(q.shape[0], bool)
-        iters = jnp.zeros(q.shape[0], jnp.int64)
+        b = q.shape[0]
+        inf = jnp.full(b, jnp.inf)
+        aux = (jnp.zeros((b, J, 4)), jnp.zeros((b, J, 3)), jnp.zeros((b, M, 3)), jnp.zeros((b, M, 3)),
+               jnp.zeros((b, M)), jnp.zeros((b, J, n_prior)))
 
         def body(state):
-            k, *rest = state
-            return (k + 1, *b_iter(*rest, obs, w, qref, tref, geom))
+            k, q, t, lam, cost, aux, done, iters, qn, tn, moved, big = state
+            q, t, lam, cost, aux, done, iters = b_judge(q, t, lam, cost, aux, done, iters, qn, tn, moved, big,
+                                                        k == 0, obs, w, qref, tref, geom)
+            qn, tn, moved, big = jax.lax.cond(
+                (k < n_iter) & ~jnp.all(done), lambda: b_propose(q, t, lam, aux, w, qref, tref, geom),
+                lambda: (q, t, moved, big))
+            return k + 1, q, t, lam, cost, aux, done, iters, qn, tn, moved, big
 
-        state = (jnp.array(0), q, t, lam0, cost, aux, done, iters)
-        _, q, t, lam, cost, aux, done, iters = jax.lax.while_loop(
-            lambda s: (s[0] < n_iter) & ~jnp.all(s[6]), body, state)
+        state = (jnp.array(0), q, t, lam0, inf, aux, jnp.zeros(b, bool), jnp.zeros(b, jnp.int64), q, t, inf,
+                 inf)
+        out = jax.lax.while_loop(lambda s: (s[0] <= n_iter) & ~jnp.all(s[6]), body, state)
+        _, q, t, lam, cost, aux, done, iters = out[:8]
         return q, t, lam, cost, done, iters
 
-    return {"jit": jax.jit(solve_chunk), "normal_equations": normal_equations, "update": update,
-            "cost": cost_only, "fk": fk, "markers": markers, "iterate": iterate,
+    def solve_call(q, t, obs, w, qref, tref, n_iter, lam0, geom):
+        """Several chunks (leading axis C, then B frames) one after the other, each with its own early
+        exit, in one call: a call costs about a millisecond of dispatch and transfers, a 32-frame chunk
+        iteration about two. A chunk with n_iter 0 (padding) is skipped."""
+        def one(args):
+            q, t, obs, w, qref, tref, n, lam = args
+            return jax.lax.cond(n > 0, lambda: solve_chunk(q, t, obs, w, qref, tref, n, lam, geom),
+                                lambda: (q, t, lam, jnp.zeros_like(lam), jnp.zeros(lam.shape, bool),
+                                         jnp.zeros(lam.shape, jnp.int64)))
+
+        return jax.lax.map(one, (q, t, obs, w, qref, tref, n_iter, lam0))
+
+    return {"jit": jax.jit(solve_call), "chunk": jax.jit(solve_chunk), "normal_equations": normal_equations,
+            "update": update,
+            "cost": cost_only, "fk": fk, "markers": markers, "propose": propose, "judge": judge,
             "prior_values": prior_values}
 
 
 @lru_cache(maxsize=32)
-def _compiled(model_key, model_ref, use_smooth: bool, batch: int):
-    """The compiled chunk solver for one model and batch size, and its compile time (s)."""
+def _compiled(model_key, model_ref, use_smooth: bool, batch: int, per_call: int):
+    """The compiled solver for one model, chunk size and chunks per call, and its compile time (s)."""
     from mocap._jax import configure_jax
 
     jax = configure_jax()
@@ -598,8 +635,9 @@ def _compiled(model_key, model_ref, use_smooth: bool, batch: int):
     J, P, M = sk.n_joints, len(sk.position_joints), model.n_markers
     t0 = time.perf_counter()
     f64, z = jnp.float64, jax.ShapeDtypeStruct  # shapes only: no eager array (each a tiny compile)
-    spec = (z((batch, J, 4), f64), z((batch, P, 3), f64), z((batch, M, 3), f64), z((batch, M), f64),
-            z((batch, J, 4), f64), z((batch, P, 3), f64), z((), jnp.int64), z((batch,), f64),
+    c, b = per_call, batch
+    spec = (z((c, b, J, 4), f64), z((c, b, P, 3), f64), z((c, b, M, 3), f64), z((c, b, M), f64),
+            z((c, b, J, 4), f64), z((c, b, P, 3), f64), z((c,), jnp.int64), z((c, b), f64),
             (z((J, 3), f64), z((M, 3), f64), z((7,), f64)))
     compiled = f.lower(*spec).compile()
     return compiled, time.perf_counter() - t0
@@ -622,11 +660,10 @@ class _Ref:
 
 
 def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: int):
-    """(compiled function, compile seconds: 0 when it was compiled before in this process)."""
+    """(compiled function, compile seconds: 0 when it was compiled before in this process). No setting
+    but the chunk shape keys it: the others are runtime arguments (`kernel_weights`)."""
     hit = _compiled.cache_info().hits
-    # No option keys the compiled function: the settings are runtime arguments (`kernel_weights`).
-    del opts
-    fn, secs = _compiled(model.key, _Ref(model), use_smooth, batch)
+    fn, secs = _compiled(model.key, _Ref(model), use_smooth, batch, int(opts.chunks_per_call))
     return fn, (0.0 if _compiled.cache_info().hits > hit else secs)
 
 
@@ -636,7 +673,8 @@ def compiled_solver(model: IKModel, opts: IKOptions, use_smooth: bool, batch: in
 @dataclass(frozen=True, eq=False)
 class IKResult:
     """rotations (F, J, 4), positions (F, P, 3); iterations (F,), converged (F,) bool, cost (F,);
-    compile_s and solve_s seconds; rounds: how many solver calls per round."""
+    compile_s and solve_s seconds; calls: calls of the compiled solver (each up to chunks_per_call
+    chunks)."""
 
     rotations: np.ndarray
     positions: np.ndarray
@@ -684,6 +722,7 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
     if F == 0 or model.n_dofs == 0:
         return IKResult(q, t, iters, np.ones(F, bool), np.zeros(F), 0.0, 0.0, 0)
     big = min(bucket(F, min(opts.small_chunk, opts.chunk)), opts.chunk)
+    per = max(int(opts.chunks_per_call), 1)
     todo = np.arange(F)
     n_iter = opts.first_iterations
     used = 0
@@ -693,16 +732,26 @@ def solve_frames(model: IKModel, observed, rotations, positions, options: IKOpti
         fn, secs = compiled_solver(model, opts, True, size)
         compile_s += secs
         t0 = time.perf_counter()
-        for start in range(0, todo.size, size):
-            idx = todo[start:start + size]
-            pad = np.concatenate([idx, np.full(size - idx.size, idx[-1])])
-            out = fn(q[pad], t[pad], obs[pad], w[pad], qref[pad], tref[pad], np.int64(n_iter), lam[pad], geom)
-            qo, to, lo, co, do, io = (np.asarray(a) for a in out)
+        # Dispatch every call before reading any result (JAX runs them asynchronously meanwhile).
+        pending = []
+        for start in range(0, todo.size, size * per):
+            idx = todo[start:start + size * per]
+            pad = np.concatenate([idx, np.full(size * per - idx.size, idx[-1])])
+            n_chunk = np.where(np.arange(per) * size < idx.size, n_iter, 0).astype(np.int64)
+
+            def blocks(a, pad=pad, size=size):
+                return a[pad].reshape((per, size) + a.shape[1:])
+
+            out = fn(blocks(q), blocks(t), blocks(obs), blocks(w), blocks(qref), blocks(tref), n_chunk,
+                     blocks(lam), geom)
+            pending.append((idx, out))
+            calls += 1
+        for idx, out in pending:
+            qo, to, lo, co, do, io = (np.asarray(a).reshape((per * size,) + a.shape[2:]) for a in out)
             n = idx.size
             q[idx], t[idx], lam[idx], cost[idx] = qo[:n], to[:n], lo[:n], co[:n]
             done[idx] = do[:n]
             iters[idx] += io[:n]
-            calls += 1
         solve_s += time.perf_counter() - t0
         used += n_iter
         todo = np.flatnonzero(~done)

@@ -11,6 +11,7 @@ neighbouring frames (slerp) and flagged; the report.
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -40,8 +41,11 @@ class SolveOptions:
     (m/rad) and smooth_translation_weight its weights. On by default: with 1 mm marker noise the
     per-frame fit leaves joint angles 1-3 degrees noisy where the markers do not pin the split of a
     rotation between neighbouring joints (spine, clavicle and upper arm).
-    smooth_steps: rounds of the temporal pass (2: within 0.01 degree of iterating it to convergence,
-    better since the second round smooths a smoother solution; 1 round is about 0.01 degree worse).
+    smooth_steps: rounds of the temporal pass (1; a second round, smoothing the smoothed solution again,
+    gains about 0.01 degree of swing on the synthetic walk, for a third more IK time).
+    smooth_weight 0.03 with one step against 0.02 iterated to convergence (the earlier default): joint
+    error 0.96 against 1.01 mm on the synthetic walk, 0.92 / 0.89 / 0.87 against 0.94 / 0.92 / 0.93 mm on
+    the three real takes of ../shared/data/bvh (tests/test_solve_solver.py), marker RMS 1 % higher.
     max_iterations, chunk: see `mocap.solve.ik.IKOptions`.
     initial: "auto" (segment frames, else the rest pose), "segment-frames" or "rest".
     unit_check: raise when the take's marker distances and the marker set's differ by a factor of
@@ -54,9 +58,9 @@ class SolveOptions:
     joint_limits: object = "auto"
     limit_weight: float = 0.1
     smooth_window: int = 15
-    smooth_weight: float = 0.02
+    smooth_weight: float = 0.03
     smooth_translation_weight: float = 0.02
-    smooth_steps: int = 2
+    smooth_steps: int = 1
     max_iterations: int = 60
     chunk: int = 32
     initial: str = "auto"
@@ -271,21 +275,34 @@ def _rest_initial(sk: Skeleton, model, obs: np.ndarray):
     return q, t
 
 
+def _savgol_cubic(x: np.ndarray, w: int) -> np.ndarray:
+    """Cubic Savitzky-Golay smoothing of x (F, ...) along axis 0 over w frames (odd, 5 <= w <= F): as
+    scipy.signal.savgol_filter(x, w, 3, axis=0, mode="interp") (the first and last w // 2 frames from
+    the cubic fitted to the first / last w frames), in numpy: importing scipy.signal costs a second."""
+    n, h = x.shape[0], w // 2
+    flat = x.reshape(n, -1)
+    vander = np.vander(np.arange(-h, h + 1, dtype=np.float64), 4, increasing=True)  # (w, 4)
+    fit = np.linalg.pinv(vander)  # (4, w): the cubic's coefficients from w samples
+    out = np.empty_like(flat)
+    out[h:n - h] = np.lib.stride_tricks.sliding_window_view(flat, w, axis=0) @ fit[0]
+    out[:h] = vander[:h] @ (fit @ flat[:w])
+    out[n - h:] = vander[h + 1:] @ (fit @ flat[n - w:])
+    return out.reshape(x.shape)
+
+
 def _smooth(q: np.ndarray, t: np.ndarray, window: int):
     """Savitzky-Golay (cubic) smoothing over ``window`` frames of rotations (sign-aligned quaternions,
     renormalised) and positions: a cubic keeps smooth motion's peaks (a moving average would flatten
     them), so the temporal prior removes noise, not motion."""
-    from scipy.signal import savgol_filter
-
     from mocap.rotations import quat_continuous
 
     n = q.shape[0]
     w = min(int(window) | 1, n if n % 2 else n - 1)
     if w < 5:
         return q, t
-    qs = savgol_filter(quat_continuous(q, axis=0), w, 3, axis=0, mode="interp")
+    qs = _savgol_cubic(quat_continuous(q, axis=0), w)
     qs /= np.linalg.norm(qs, axis=-1, keepdims=True)
-    return qs, savgol_filter(t, w, 3, axis=0, mode="interp")
+    return qs, _savgol_cubic(np.asarray(t, np.float64), w)
 
 
 def joint_errors(estimate: Motion, truth: Motion) -> np.ndarray:
@@ -322,12 +339,19 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
         shown = ", ".join(markers.names[:6]) + (", ..." if markers.n_markers > 6 else "")
         raise MocapError(f"none of the marker set's {len(markerset)} markers is in the take "
                          f"(the take has {shown or 'no markers'})")
-    ratio = _scale_ratio(obs, markerset)
+    # The unit checks are medians: 256 evenly spaced frames decide them as well as every frame does
+    # (they were 4 % of a 1,200-frame solve).
+    sample = obs[::max(1, -(-obs.shape[0] // 256))]
+    ratio = _scale_ratio(sample, markerset)
+    if ratio is None and sample.shape[0] < obs.shape[0]:
+        ratio = _scale_ratio(obs, markerset)
     if opts.unit_check and ratio is not None and not (1 / opts.unit_check < ratio < opts.unit_check):
         raise MocapError(f"the take's marker distances are {ratio:.3g} times the marker set's: the markers "
                          "and the skeleton / marker set are not in the same units (check the marker file's "
                          "units and --bvh-units)")
-    spread = _spread_ratio(obs, lib_sk, markerset)
+    spread = _spread_ratio(sample, lib_sk, markerset)
+    if spread is None and sample.shape[0] < obs.shape[0]:
+        spread = _spread_ratio(obs, lib_sk, markerset)
     if opts.unit_check and spread is not None and not (0.4 < spread < 1.8):
         raise MocapError(f"the take's markers spread {spread:.3g} times as far as the marker set on the "
                          "skeleton's rest pose: the skeleton and the markers are not in the same units "
@@ -454,7 +478,7 @@ def solve(markers: Markers, skeleton: Skeleton, markerset: MarkerSet, *, static:
     fnum = markers.frames
 
     def fl(a):
-        return [None if not np.isfinite(v) else float(v) for v in np.asarray(a, float)]
+        return [v if math.isfinite(v) else None for v in np.asarray(a, float).tolist()]
 
     flagged = (~conv) | seg_flag.any(axis=1) | no_markers
     not_conv = np.flatnonzero(~conv)
