@@ -33,7 +33,7 @@ def test_walk_full(tmp_path):
     assert not r["failures"], f"walk (full) misses its bars: {r['failures']}; summary {r['summary']}"
 
 
-@pytest.mark.slow  # a solve setting is compiled into the solver: a second JAX compile (30-80 s here)
+# solve settings are runtime arguments of the compiled solver, so the changed setting compiles nothing new
 def test_rerun_is_cached_and_one_setting_reruns_only_what_follows(tmp_path):
     """Issue 8's bars: an unchanged session reruns nothing; one [solve] setting reruns solve, edit, export."""
     import time
