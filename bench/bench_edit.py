@@ -124,12 +124,13 @@ def main() -> None:
         "",
         text,
         "",
-        "Where the time goes in the slow rows: the zero-phase Butterworth runs an IIR recursion forward and "
-        "backward over every frame of 120 channels (60 rotations as rotation vectors, 60 position "
-        "channels): about 0.5 s of `sosfilt` alone for order 4 on one core, twice that for the order-8 "
-        "anti-alias filter of `speed` above 1 and `resample` to a lower rate; the median filter runs two "
-        "selection networks per channel. Without the low-pass, resampling is a tridiagonal solve and one "
-        "sparse matrix product over all channels.",
+        "Where the time goes: the filters lay each chunk of joints out frames last (one blocked transpose "
+        "each way), take the rotations' log map around a local mean (a triple box average), filter 360 rows "
+        "(60 rotations as rotation vectors, 180 position channels) and map back; the Butterworth runs as "
+        "its gain in the frequency domain (a real FFT and its inverse per row, whatever the order, so the "
+        "order-8 anti-alias filter of `speed` above 1 and `resample` to a lower rate costs what order 4 "
+        "does), and is fused with the resampling spline there. Resampling is a tridiagonal solve per chunk "
+        "of channels and one sparse matrix product; `slerp` evaluates two sines per output rotation.",
         "",
     ]
     out = Path(args.out)

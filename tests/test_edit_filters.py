@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 from test_edit_support import humanoid, random_motion, real_takes
 
 from mocap.edit import _kernels as K
-from mocap.edit import butterworth, filter_markers, gaussian, median, savgol
+from mocap.edit import butterworth, filter_markers, gaussian, median, resample, savgol, signals, speed
+from mocap.edit.filters import butterworth_rows
+from mocap.edit.interpolate import sample, sample_lowpassed
 from mocap.edit.markers import contiguous_runs
 from mocap.errors import UsageError
 from mocap.motion import Motion
@@ -73,8 +75,9 @@ def _amplitude_at(signal: np.ndarray, fps: float, hz: float) -> np.ndarray:
     return spec[np.argmin(np.abs(np.fft.rfftfreq(signal.shape[0], 1 / fps) - hz))]
 
 
-def test_butterworth_6hz_removes_a_60hz_tremor_by_40db():
-    m, base, line = _tremor_motion()
+@pytest.mark.parametrize("seconds", [2.0, 6.0])  # 6 s: long enough for the frequency-domain filter
+def test_butterworth_6hz_removes_a_60hz_tremor_by_40db(seconds):
+    m, base, line = _tremor_motion(seconds=seconds)
     out = butterworth(m, 6.0, order=4)
     mid = slice(120, -120)  # away from the ends, which keep their values (odd reflection)
     # rotations: the 60 Hz component of every joint's rotation relative to the slow motion
@@ -212,3 +215,91 @@ def test_kernels_match_mocap_rotations():
     big = rng.normal(size=(100, 3)) * 2.0  # beyond pi, as a filter may overshoot
     assert np.abs(np.abs(np.sum(K.apply_residual(m[:100].T.copy(), big.T.copy()).T
                                 * quat_mul(m[:100], quat_exp(big)), axis=1)) - 1).max() < 1e-12
+
+
+def test_kernels_take_component_major_views():
+    # (J, 4, F) rows seen as (4, J, F), as the filters lay them out: the same as the flat (4, n) layout
+    rng = np.random.default_rng(1)
+
+    def rows(a):  # (J, F, 4) -> contiguous (J, 4, F) -> the (4, J, F) view
+        return np.ascontiguousarray(a.transpose(0, 2, 1)).transpose(1, 0, 2)
+
+    q = rows(quat_normalize(rng.normal(size=(3, 700, 4))))
+    m = rows(quat_normalize(rng.normal(size=(3, 700, 4))))
+    r = np.empty((3, 3, 700)).transpose(1, 0, 2)  # a strided output view too
+    K.log_residual(m, q, r)
+    flat = K.log_residual(m.reshape(4, -1), q.reshape(4, -1))
+    assert np.array_equal(r.reshape(3, -1), flat)
+    ref = quat_log(quat_mul(quat_conj(m.transpose(1, 2, 0)), q.transpose(1, 2, 0)))  # (J, F, 3)
+    assert np.abs(r.transpose(1, 2, 0) - ref).max() < 1e-12
+    back = K.apply_residual(m, r)
+    assert np.array_equal(back.reshape(4, -1), K.apply_residual(m.reshape(4, -1), flat))
+
+
+# ------------------------------------------------------------------------------ frequency-domain filters
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 8])
+@pytest.mark.parametrize("fps,cutoff", [(120.0, 6.0), (120.0, 18.0), (120.0, 54.0), (30.0, 14.0),
+                                        (600.0, 6.0), (100.0, 0.5)])
+def test_fft_butterworth_matches_sosfiltfilt(order, fps, cutoff):
+    rng = np.random.default_rng(order)
+    pad = signals.butterworth_pad(fps, cutoff, order)
+    n = max(signals._FFT_MIN, pad + 1) + int(rng.integers(0, 500))
+    t = np.arange(n) / fps
+    # an offset, a trend, a random walk and content up to the Nyquist frequency
+    x = (250.0 + 3.0 * t + np.cumsum(rng.normal(size=(5, n)), axis=-1) * 0.1
+         + np.sin(2 * np.pi * 0.45 * fps * t + rng.uniform(0, 6, (5, 1))))
+    fast = signals.butterworth(x, fps, cutoff, order)
+    ref = signals.butterworth_sos(x, fps, cutoff, order)
+    tol = 1e-11 * np.abs(x).max()  # what rounding in the FFT leaves, far below any filter error
+    assert np.abs(fast - ref).max() <= tol
+    assert np.abs(fast[:, :pad] - ref[:, :pad]).max() <= tol  # at the ends too
+    assert np.abs(fast[:, -pad:] - ref[:, -pad:]).max() <= tol
+
+
+def test_butterworth_gain_is_sosfreqz():
+    from scipy.signal import butter, sosfreqz
+
+    for order, fps, cutoff in [(1, 120.0, 6.0), (4, 120.0, 6.0), (8, 120.0, 54.0), (8, 30.0, 2.0)]:
+        n_fft = 1000
+        gain = signals.butterworth_gain2(n_fft, fps, cutoff, order)
+        _, h = sosfreqz(butter(order, cutoff, fs=fps, output="sos"), worN=np.arange(n_fft // 2 + 1),
+                        fs=n_fft)
+        assert np.abs(gain - np.abs(h) ** 2).max() < 1e-12
+
+
+def test_fft_filter_keeps_a_constant_exactly():
+    x = np.full((3, 5000), 0.123456789)
+    assert np.array_equal(signals.butterworth(x, 120.0, 6.0, 4), x)
+
+
+def test_fast_despike_is_the_selection_despike(monkeypatch):
+    rng = np.random.default_rng(3)
+    for window in (3, 5):
+        for n in (3, 4, 6, 61, 5000):
+            x = np.cumsum(rng.normal(size=(4, n)), axis=-1)
+            x[:, ::7] += rng.normal(size=x[:, ::7].shape) * 5  # spikes
+            x[:, 1::5] = np.round(x[:, 1::5])  # and ties
+            fast = signals.despike(x, window, 3.0)
+            with monkeypatch.context() as mp:
+                mp.setattr(signals, "_SORT_NETWORK", {})  # the generic selection networks
+                ref = signals.despike(x, window, 3.0)
+            assert np.array_equal(fast, ref)
+
+
+def test_fused_lowpass_resampling_is_filter_then_sample():
+    m = random_motion(7, 3000, fps=120.0, max_hz=20.0)
+    rot = m.rotations.copy()
+    rot[:, 2] = rot[0, 2]  # a still joint
+    rot[1500:, 3] *= -1  # a sign flip
+    m = m.replace(rotations=rot)
+    for step in (1.5, 1.2, 2.0):
+        src = np.arange(int((m.n_frames - 1) / step) + 1) * step
+        cutoff = 0.9 * m.fps / (2 * step)
+        ref = sample(butterworth(m, cutoff, order=8), src, m.frame_time, "cubic")
+        fn, window = butterworth_rows(m.fps, cutoff, 8)
+        got = sample_lowpassed(m, src, m.frame_time, fn, window)
+        assert np.abs(got.rotations - ref.rotations).max() <= 1e-15
+        assert np.abs(got.positions - ref.positions).max() <= 1e-15
+    assert speed(m, 1.5).n_frames == 2000 and resample(m, 100).n_frames == 2500

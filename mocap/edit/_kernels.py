@@ -35,9 +35,10 @@ _BLOCK = 512  # frames per block of a transpose: the block's source rows and des
 _WORKERS = min(2, os.cpu_count() or 1)
 
 
-def joint_chunks(n_joints: int, n_frames: int):
-    """Slices of joints, each about ``_CHUNK`` samples long in total."""
-    step = max(1, _CHUNK // max(n_frames, 1))
+def joint_chunks(n_joints: int, n_frames: int, per_joint: int = 4):
+    """Slices of joints (or channels: ``per_joint`` 1), each about ``_CHUNK`` quaternion samples (``4 _CHUNK``
+    values) in total, so a chunk's rows are wide enough for cache-friendly transposes."""
+    step = max(1, (4 * _CHUNK) // (per_joint * max(n_frames, 1)))
     return [slice(j, min(j + step, n_joints)) for j in range(0, n_joints, step)]
 
 
@@ -134,7 +135,8 @@ def _pieces(shape: tuple):
 
 def log_residual(m: np.ndarray, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """(3, ..., n) rotation vectors ``log(m^-1 q)`` (angle in [0, pi]) of (4, ..., n) unit quaternions m, q
-    (``out``: where to write them, any (3, ..., n) array or view)."""
+    (``out``: where to write them, any (3, ..., n) array or view). The result depends on the directions of
+    m and q only: either may have any non-zero length."""
     if out is None:
         out = np.empty((3,) + q.shape[1:])
     for s in _pieces(q.shape[1:]):
@@ -198,13 +200,19 @@ def _log_residual(m, q, out):
     out *= f
 
 
-def apply_residual(m: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+def apply_residual(m: np.ndarray, r: np.ndarray, out: np.ndarray | None = None,
+                   unit: bool = False) -> np.ndarray:
     """(4, ..., n) quaternions ``m exp(r)`` of (4, ..., n) unit quaternions and (3, ..., n) rotation vectors
-    (``out``: where to write them, any (4, ..., n) array or view)."""
+    (``out``: where to write them, any (4, ..., n) array or view). ``unit``: scaled to unit length while
+    each piece is in cache (then ``m`` may have any non-zero length: only its direction matters)."""
     if out is None:
         out = np.empty((4,) + r.shape[1:])
     for s in _pieces(r.shape[1:]):
         _apply_residual(m[..., s], r[..., s], out[..., s])
+        if unit:
+            o = out[..., s]
+            n = np.sqrt(np.einsum("c...,c...->...", o, o))
+            o /= n
     return out
 
 

@@ -21,8 +21,8 @@ from mocap.edit.rigid import position_slot
 from mocap.errors import UsageError
 from mocap.motion import Motion
 
-__all__ = ["FILTERS", "CHANNELS", "butterworth", "savgol", "gaussian", "median", "filter_rotations",
-           "filter_frames", "select_joints"]
+__all__ = ["FILTERS", "CHANNELS", "butterworth", "butterworth_rows", "savgol", "gaussian", "median",
+           "filter_rotations", "filter_frames", "select_joints"]
 
 FILTERS = ("butterworth", "savgol", "gaussian", "median")
 CHANNELS = ("all", "rotations", "positions")
@@ -57,16 +57,24 @@ def _columns(js: np.ndarray):
     return slice(int(js[0]), int(js[-1]) + 1) if js[-1] - js[0] + 1 == js.size else js
 
 
-def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust: bool = False) -> np.ndarray:
+def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust: bool = False,
+                     sink=None) -> np.ndarray | None:
     """Rotations (F, J, 4) with the row filter ``fn`` ((C, F) -> (C, F)) applied in the log space around a
     local mean over ``mean_window`` frames (see the module docstring); only ``joints`` (indices) change.
     ``robust``: the centre is the running median of the components instead (for despiking: a spike does not
-    pull it)."""
+    pull it). ``sink``: instead of returning the rotations, hand every chunk of joints over frames last, as
+    ``sink(joint_indices, quaternions (j, 4, F))`` (possibly from two threads at once; every joint once),
+    so a following stage that works frames last (the resampling spline) needs no transpose."""
     f, n_joints = rot.shape[:2]
     joints = np.arange(n_joints) if joints is None else np.asarray(joints, dtype=np.intp)
+    if sink is not None:
+        joints = np.arange(n_joints)
     if f < 2 or joints.size == 0:
-        return rot.copy()
-    out = np.empty_like(rot)  # every column is written: filtered, or copied if unchanged
+        if sink is None:
+            return rot.copy()
+        sink(np.arange(n_joints), np.ascontiguousarray(rot.transpose(1, 2, 0)))
+        return None
+    out = np.empty_like(rot) if sink is None else None  # every column is written: filtered, or copied
     rest = np.setdiff1d(np.arange(n_joints), joints)
     if rest.size:
         out[:, rest] = rot[:, rest]
@@ -78,13 +86,18 @@ def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust:
         x = K.transpose(rot[:, cols].reshape(f, -1)).reshape(js.size, 4, f)
         moving = (x != x[..., :1]).any(axis=(1, 2))
         if not moving.all():
-            out[:, js[~moving]] = rot[:, js[~moving]]
+            if sink is not None:
+                sink(js[~moving], x[~moving])
+            else:
+                out[:, js[~moving]] = rot[:, js[~moving]]
             js, x = js[moving], x[moving]
             cols = _columns(js) if js.size else cols
         if not js.size:
             return
         q = _filter_quaternions(x, fn, mean_window, robust)  # (j, 4, F)
-        if isinstance(cols, slice):  # straight into the output's columns (a view of the contiguous output)
+        if sink is not None:
+            sink(js, q)
+        elif isinstance(cols, slice):  # straight into the output's columns (a view of the contiguous output)
             K.transpose(q.reshape(-1, f), out.reshape(f, -1)[:, 4 * cols.start:4 * cols.stop])
         else:
             out[:, js] = K.transpose(q.reshape(-1, f)).reshape(f, js.size, 4)
@@ -100,7 +113,12 @@ def _filter_quaternions(x: np.ndarray, fn, mean_window: int, robust: bool) -> np
     K.continuous(xc)
     flat = x.reshape(-1, f)
     centre = signals.running_median(flat, mean_window) if robust else _box3(flat, mean_window)
-    m = K.normalize(centre.reshape(nj, 4, f).transpose(1, 0, 2))
+    # The centre need not be normalised: the log map and the renormalised output depend on its direction
+    # only. A zero centre (components cancelling over the window) is replaced by the identity.
+    m = centre.reshape(nj, 4, f).transpose(1, 0, 2)
+    zero = np.einsum("cjf,cjf->jf", m, m) == 0
+    if zero.any():
+        m[:, zero] = np.array([1.0, 0.0, 0.0, 0.0])[:, None]
     r = np.empty((nj, 3, f))  # rows (j, component) contiguous for the row filter
     rv = r.transpose(1, 0, 2)
     K.log_residual(m, xc, rv)
@@ -112,19 +130,26 @@ def _filter_quaternions(x: np.ndarray, fn, mean_window: int, robust: bool) -> np
         K.log_residual(mf, xc[:, far], rf)
         rv[:, far] = rf
     rf = fn(r.reshape(3 * nj, f)).reshape(nj, 3, f).transpose(1, 0, 2)
-    K.apply_residual(m, rf, xc)  # x is no longer needed: the output goes in its place
-    K.normalize(xc)
+    K.apply_residual(m, rf, xc, unit=True)  # x is no longer needed: the output goes in its place
     return x
 
 
-def filter_frames(x: np.ndarray, fn, cols=None) -> np.ndarray:
+def filter_frames(x: np.ndarray, fn, cols=None, sink=None) -> np.ndarray | None:
     """Copy of frames x (F, C) with the row filter ``fn`` applied to the columns ``cols`` (default all)
-    along the frames; a constant column is left exactly as it is. Column chunks, up to two threads."""
+    along the frames; a constant column is left exactly as it is. Column chunks, up to two threads.
+    ``sink``: instead of returning the frames, hand every chunk of columns over frames last, as
+    ``sink(column_indices, rows (c, F))`` (every column once; ``cols`` must then be all of them)."""
     f = x.shape[0]
     cols = np.arange(x.shape[1]) if cols is None else np.asarray(cols, dtype=np.intp)
+    if sink is not None and cols.size != x.shape[1]:
+        raise ValueError("filter_frames: a sink takes every column")
     if not cols.size or f < 2:
-        return x.copy()
-    out = np.empty_like(x)  # every column is written: filtered, or copied if unchanged
+        if sink is None:
+            return x.copy()
+        if cols.size:
+            sink(cols, np.ascontiguousarray(x.T))
+        return None
+    out = np.empty_like(x) if sink is None else None  # every column is written: filtered, or copied
     rest = np.setdiff1d(np.arange(x.shape[1]), cols)
     if rest.size:
         out[:, rest] = x[:, rest]
@@ -135,17 +160,22 @@ def filter_frames(x: np.ndarray, fn, cols=None) -> np.ndarray:
         xt = K.transpose(x[:, c])  # (C, F)
         moving = (xt != xt[:, :1]).any(axis=-1)
         if not moving.all():
-            out[:, cs[~moving]] = x[:, cs[~moving]]
+            if sink is not None:
+                sink(cs[~moving], xt[~moving])
+            else:
+                out[:, cs[~moving]] = x[:, cs[~moving]]
             cs, xt = cs[moving], xt[moving]
             c = _columns(cs) if cs.size else c
         if not cs.size:
             return
-        if isinstance(c, slice):
+        if sink is not None:
+            sink(cs, fn(xt))
+        elif isinstance(c, slice):
             K.transpose(fn(xt), out[:, c])
         else:
             out[:, cs] = fn(xt).T
 
-    K.parallel_map(work, K.joint_chunks(cols.size, f))
+    K.parallel_map(work, K.joint_chunks(cols.size, f, per_joint=1))
     return out
 
 
@@ -170,14 +200,19 @@ def _apply(motion: Motion, fn, mean_window: int, joints, channels: str, robust: 
     return motion.replace(rotations=rot, positions=pos)
 
 
+def butterworth_rows(fps: float, cutoff: float, order: int):
+    """(row filter, mean window) of ``butterworth``: the filter of (C, F) rows and the frames of the local
+    mean of the rotations (checked cutoff and order)."""
+    cutoff = signals.check_cutoff(cutoff, fps)
+    order = signals.check_order(order)
+    return (lambda x: signals.butterworth(x, fps, cutoff, order)), max(1, int(round(2.0 * fps / cutoff)))
+
+
 def butterworth(motion: Motion, cutoff: float, order: int = 4, joints=None, channels: str = "all") -> Motion:
     """Zero-phase Butterworth low-pass at ``cutoff`` Hz (below the Nyquist frequency, fps / 2) of the given
     ``order`` (1..8; run forward and backward, so twice the roll-off)."""
-    fps = motion.fps
-    cutoff = signals.check_cutoff(cutoff, fps)
-    order = signals.check_order(order)
-    return _apply(motion, lambda x: signals.butterworth(x, fps, cutoff, order),
-                  max(1, int(round(2.0 * fps / cutoff))), joints, channels)
+    fn, mean_window = butterworth_rows(motion.fps, cutoff, order)
+    return _apply(motion, fn, mean_window, joints, channels)
 
 
 def savgol(motion: Motion, window: int, polyorder: int = 3, joints=None, channels: str = "all") -> Motion:

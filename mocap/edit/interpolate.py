@@ -5,10 +5,11 @@
   by point reflection (``2 x[0] - x[k]``), so trends do not bend towards the last value.
 - ``slerp``: between the two neighbouring frames along the shortest arc, at constant angular speed.
 
-The spline's coefficients come from tridiagonal solves (LAPACK ``dpttrs``, frames last) over chunks of
-channels, and sampling is one sparse matrix (4 weights per output frame, shared by every channel) applied
-to them laid out frames first, (F, J * 4) and (F, P * 3): no loops over frames; chunks of channels of the
-solve run on up to two threads.
+The spline's coefficients come from one tridiagonal solve over all channels at once (LAPACK ``dpttrs``),
+and sampling is one sparse matrix (4 weights per output frame, shared by every channel) applied to them as
+they are laid out, (F, J * 4) and (F, P * 3): no loops over frames. Rotations and positions are sampled on
+two threads side by side. After a low-pass (``sample_lowpassed``) the filtered channels go, chunk by chunk
+and still frames last, straight into the solve.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from mocap.edit import _kernels as K
 from mocap.errors import UsageError
 from mocap.motion import Motion
 
-__all__ = ["METHODS", "sample", "sample_rotations", "sample_positions", "spline_coefficients", "cubic_matrix"]
+__all__ = ["METHODS", "sample", "sample_lowpassed", "sample_rotations", "sample_positions",
+           "spline_coefficients", "cubic_matrix"]
 
 METHODS = ("cubic", "slerp")
 _SLERP_PIECE = 512  # output frames per piece of the slerp (its temporaries stay in cache)
@@ -41,7 +43,12 @@ def _cells(src: np.ndarray, n: int):
 _PAD = 24  # reflected frames at each end: the spline's end effects decay as 0.268^k, below 1e-13 here
 
 
-_COLUMNS = 32  # channels per chunk of the spline solve (threads take chunks)
+def _run(jobs, size: int) -> list:
+    """The results of the callables ``jobs``: on up to two threads where the work (``size`` values) is
+    large enough to pay for them, else in turn."""
+    if size < 1 << 20:
+        return [job() for job in jobs]
+    return K.parallel_map(lambda job: job(), jobs)
 
 
 def _tridiagonal(n: int):
@@ -54,34 +61,109 @@ def _tridiagonal(n: int):
     return d, e
 
 
-def spline_coefficients(x: np.ndarray):
-    """(coefficients (F + 2 pad, C), pad) of the interpolating cubic B-spline of frames x (F, C).
+def _solve_padded(xt: np.ndarray, f: int, pad: int, factors) -> np.ndarray:
+    """Spline coefficients (n, c) (Fortran order: a view of ``xt``) of the rows of ``xt`` (c, n = f + 2 pad),
+    which hold the frames at ``[:, pad:pad + f]``: the point reflection written into the pads, then one
+    tridiagonal solve in place."""
+    from scipy.linalg.lapack import dpttrs
 
-    Per chunk of channels (up to two threads): a blocked transpose to frames last (LAPACK's layout), the
-    point reflection of ``pad`` frames at both ends, one tridiagonal solve (``dpttrs``) in place, and a
-    blocked transpose back (sampling wants each frame's coefficients contiguous)."""
+    if pad:
+        xt[:, :pad] = 2.0 * xt[:, pad:pad + 1] - xt[:, 2 * pad:pad:-1]
+        xt[:, pad + f:] = 2.0 * xt[:, pad + f - 1:pad + f] - xt[:, pad + f - 2:f - 2:-1]
+    sol, info = dpttrs(*factors, xt.T, overwrite_b=True)
+    if info != 0:
+        raise RuntimeError(f"dpttrs failed ({info})")
+    return sol
+
+
+def _store(coef: np.ndarray, cols, sol: np.ndarray) -> None:
+    """``coef[:, cols] = sol`` for coefficients (n, c) in Fortran order (a blocked transpose for a slice)."""
+    if isinstance(cols, slice):
+        K.transpose(sol.T, coef[:, cols])
+    else:
+        coef[:, cols] = sol
+
+
+def _copy_rows(dst: np.ndarray, src: np.ndarray, block: int = 512) -> np.ndarray:
+    """``dst[:] = src`` in blocks of rows: between row-major and column-major layouts this is several
+    times faster than one strided copy."""
+    for r in range(0, src.shape[0], block):
+        dst[r:r + block] = src[r:r + block]
+    return dst
+
+
+def spline_coefficients(x: np.ndarray):
+    """(coefficients (F + 2 pad, C), pad) of the interpolating cubic B-spline of frames x (F, C): the frames
+    copied in blocks into LAPACK's column-major layout with ``pad`` frames of point reflection at both ends,
+    one tridiagonal solve (``dpttrs``) over all channels in place, and a blocked copy back to row-major
+    (sampling wants each frame's coefficients contiguous)."""
     from scipy.linalg.lapack import dpttrs
 
     f, c = x.shape
     pad = min(_PAD, f - 1)
     n = f + 2 * pad
-    d, e = _tridiagonal(n)
-    coef = np.empty((n, c))
+    xp = np.empty((n, c), order="F")  # LAPACK's layout: the solve then works in place
+    _copy_rows(xp[pad:pad + f], x)
+    if pad:
+        xp[:pad] = 2.0 * x[:1] - x[pad:0:-1]
+        xp[pad + f:] = 2.0 * x[-1:] - x[-2:-pad - 2:-1]
+    coef, info = dpttrs(*_tridiagonal(n), xp, overwrite_b=True)
+    if info != 0:
+        raise RuntimeError(f"dpttrs failed ({info})")
+    return _copy_rows(np.empty((n, c)), coef), pad
 
-    def work(a):
-        cols = slice(a, min(a + _COLUMNS, c))
-        xt = np.empty((cols.stop - a, n))  # (channels, frames): Fortran order (frames, channels) for LAPACK
-        K.transpose(x[:, cols], xt[:, pad:pad + f])
-        if pad:
-            xt[:, :pad] = 2.0 * xt[:, pad:pad + 1] - xt[:, 2 * pad:pad:-1]
-            xt[:, pad + f:] = 2.0 * xt[:, pad + f - 1:pad + f] - xt[:, pad + f - 2:f - 2:-1]
-        sol, info = dpttrs(d, e, xt.T, overwrite_b=True)
-        if info != 0:
-            raise RuntimeError(f"dpttrs failed ({info})")
-        K.transpose(sol.T, coef[:, cols])
 
-    K.parallel_map(work, range(0, c, _COLUMNS))
-    return coef, pad
+def _index_columns(idx: np.ndarray, width: int):
+    """Columns ``width * i + k`` (k < width) of the items ``idx``: a slice where they are contiguous."""
+    if idx[-1] - idx[0] + 1 == idx.size:
+        return slice(int(idx[0]) * width, (int(idx[-1]) + 1) * width)
+    return (width * idx[:, None] + np.arange(width)).reshape(-1)
+
+
+def sample_lowpassed(motion: Motion, src, frame_time: float, fn, mean_window: int) -> Motion:
+    """``sample(filtered, src, frame_time, "cubic")`` for ``filtered`` the motion with the row filter ``fn``
+    applied to every joint's rotations (``mocap.edit.filters.filter_rotations`` with ``mean_window``) and
+    to every position channel, fused: each chunk of filtered channels goes, still frames last, straight into
+    the spline's tridiagonal solve, which saves two transposes of the whole take."""
+    from mocap.edit.filters import filter_frames, filter_rotations
+
+    src = np.asarray(src, dtype=np.float64)
+    f = motion.n_frames
+    if f < 3:
+        raise ValueError("sample_lowpassed needs at least 3 frames")
+    pad = min(_PAD, f - 1)
+    n = f + 2 * pad
+    factors = _tridiagonal(n)
+    w = cubic_matrix(src, f)
+    nj, npos = motion.rotations.shape[1], motion.positions.shape[1]
+
+    def solver(coef, width, rotations):
+        def sink(idx, rows):
+            if not idx.size:
+                return
+            if rotations:
+                K.continuous(rows.transpose(1, 0, 2))  # hemisphere-continuous per joint, as the spline wants
+            rows = rows.reshape(-1, f)
+            xt = np.empty((rows.shape[0], n))
+            xt[:, pad:pad + f] = rows
+            _store(coef, _index_columns(idx, width), _solve_padded(xt, f, pad, factors))
+        return sink
+
+    def rotations():
+        coef = np.empty((n, nj * 4))
+        filter_rotations(motion.rotations, fn, mean_window, sink=solver(coef, 4, True))
+        return _normalized((w @ coef).reshape(src.size, nj, 4))
+
+    def positions():
+        if not npos:
+            return np.zeros((src.size, 0, 3))
+        coef = np.empty((n, npos * 3))
+        filter_frames(motion.positions.reshape(f, -1), fn, sink=solver(coef, 1, False))
+        return (w @ coef).reshape(src.size, npos, 3)
+
+    # one after the other: each splits its channels over two threads already (running them side by side
+    # as well measured no faster)
+    return Motion(motion.skeleton, rotations(), positions(), frame_time)
 
 
 def cubic_matrix(src: np.ndarray, n: int):
@@ -141,18 +223,27 @@ def sample_rotations(rot: np.ndarray, src: np.ndarray, method: str = "cubic", ma
     if method == "cubic":
         return _normalized(_cubic(q.reshape(f, -1), src, matrix).reshape(src.size, j, 4))
     i, u = _cells(src, f)
-    om, sin_o = _arcs(q)
+    om, inv_sin = _arcs(q)
     out = np.empty((src.size, j, 4))
-    for a in range(0, src.size, _SLERP_PIECE):
-        sl = slice(a, a + _SLERP_PIECE)
+    n = min(_SLERP_PIECE, src.size)
+    q0, q1 = np.empty((n, j, 4)), np.empty((n, j, 4))
+    o_k, s_k, a, b = (np.empty((n, j)) for _ in range(4))
+    for start in range(0, src.size, _SLERP_PIECE):
+        sl = slice(start, start + _SLERP_PIECE)
         ii = i[sl]
-        out[sl] = _slerp(q[ii], q[ii + 1], u[sl, None], om[ii], sin_o[ii])
+        k = ii.size
+        np.take(q, ii, axis=0, out=q0[:k])
+        np.take(q, ii + 1, axis=0, out=q1[:k])
+        np.take(om, ii, axis=0, out=o_k[:k])
+        np.take(inv_sin, ii, axis=0, out=s_k[:k])
+        _slerp(q0[:k], q1[:k], u[sl, None], o_k[:k], s_k[:k], a[:k], b[:k], out[sl])
     return out
 
 
 def _arcs(q: np.ndarray):
-    """(om, sin_o) (F - 1, J): the angle between consecutive hemisphere-aligned unit quaternions q (F, J, 4)
-    and its sine (1 where the angle is below 1e-6), once per interval however many outputs it holds."""
+    """(om, inv_sin) (F - 1, J): the angle between consecutive hemisphere-aligned unit quaternions q (F, J, 4)
+    and the inverse of its sine (0 where the angle is below 1e-6: there the slerp is the lerp), once per
+    interval however many outputs it holds."""
     n = q.shape[0] - 1
     om = np.empty((n, q.shape[1]))
     for a in range(0, n, _SLERP_PIECE):
@@ -161,16 +252,27 @@ def _arcs(q: np.ndarray):
         s = q1 + q0
         om[a:a + _SLERP_PIECE] = 2.0 * np.arctan2(np.sqrt(np.einsum("kjc,kjc->kj", d, d)),
                                                    np.sqrt(np.einsum("kjc,kjc->kj", s, s)))
-    return om, np.sin(np.where(om < 1e-6, 1.0, om))
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray, om: np.ndarray, sin_o: np.ndarray) -> np.ndarray:
-    """(K, J, 4) slerp of hemisphere-aligned unit quaternions q0, q1 (K, J, 4) at fractions u (K, 1), the
-    arcs between them ``om`` (K, J) with their sines ``sin_o`` (``_arcs``)."""
     small = om < 1e-6
-    a = np.where(small, 1.0 - u, np.sin((1.0 - u) * om) / sin_o)
-    b = np.where(small, u, np.sin(u * om) / sin_o)
-    out = np.empty(q0.shape)
+    inv_sin = 1.0 / np.sin(np.where(small, 1.0, om))
+    inv_sin[small] = 0.0
+    return om, inv_sin
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray, om: np.ndarray, inv_sin: np.ndarray,
+           a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out`` (K, J, 4) = the slerp of hemisphere-aligned unit quaternions q0, q1 (K, J, 4) at fractions u
+    (K, 1), the arcs between them ``om`` (K, J) with the inverses of their sines ``inv_sin`` (``_arcs``; 0
+    marks an arc below 1e-6, where the slerp is the lerp); ``a``, ``b`` (K, J) are work space."""
+    np.multiply(om, 1.0 - u, out=a)
+    np.sin(a, out=a)
+    a *= inv_sin
+    np.multiply(om, u, out=b)
+    np.sin(b, out=b)
+    b *= inv_sin
+    small = inv_sin == 0.0
+    if small.any():
+        np.copyto(a, 1.0 - u, where=small)
+        np.copyto(b, np.broadcast_to(u, b.shape), where=small)
     t = np.empty(a.shape)
     for c in range(q0.shape[-1]):
         o = out[..., c]
@@ -194,6 +296,9 @@ def sample(motion: Motion, src, frame_time: float | None = None, method: str = "
     (default: the motion's)."""
     src = np.asarray(src, dtype=np.float64)
     w = cubic_matrix(src, motion.n_frames) if motion.n_frames > 2 else None
-    return Motion(motion.skeleton, sample_rotations(motion.rotations, src, method, w),
-                  sample_positions(motion.positions, src, w),
-                  motion.frame_time if frame_time is None else frame_time)
+    # rotations and positions are independent: on two threads (numpy, LAPACK and the sparse product
+    # release the GIL)
+    jobs = [lambda: sample_rotations(motion.rotations, src, method, w),
+            lambda: sample_positions(motion.positions, src, w)]
+    rot, pos = _run(jobs, src.size * (motion.rotations.shape[1] * 4 + motion.positions.shape[1] * 3))
+    return Motion(motion.skeleton, rot, pos, motion.frame_time if frame_time is None else frame_time)

@@ -4,7 +4,10 @@ All are zero-phase (no lag) and treat the ends by point reflection about the end
 x[k]``), so a linear trend (a walking root) passes unchanged and a constant stays constant.
 
 - ``butterworth``: ``scipy.signal.butter`` low-pass run forward and backward (``sosfiltfilt``): the gain is
-  the square of the Butterworth gain (-6 dB at the cutoff, twice the order's roll-off in dB).
+  the square of the Butterworth gain (-6 dB at the cutoff, twice the order's roll-off in dB). Rows of at
+  least ``_FFT_MIN`` frames are filtered as the product by that gain in the frequency domain instead (the
+  same odd extension, then the end values; ``zero_phase_fft``): the same result to about 1e-12 of the
+  signal, in a time independent of the order.
 - ``savgol``: Savitzky-Golay smoothing (a least-squares polynomial of ``polyorder`` over ``window`` frames;
   at the ends the polynomial fitted to the first / last window).
 - ``gaussian``: convolution with a Gaussian of standard deviation ``sigma`` frames (truncated at 4 sigma).
@@ -12,6 +15,8 @@ x[k]``), so a linear trend (a walking root) passes unchanged and a constant stay
   median absolute deviation within the window) from the running median over ``window`` frames are replaced
   by that median (on a locally monotone stretch the median is the sample itself: nothing changes);
   ``threshold = 0`` is the plain running median.
+  Windows of 3 and 5 frames are sorted by a sorting network in one fused pass (``_despike_sorted``); wider
+  ones select the median and the median absolute deviation with selection networks.
 """
 
 from __future__ import annotations
@@ -24,8 +29,8 @@ from mocap.edit._kernels import odd_pad
 from mocap.errors import UsageError
 
 __all__ = ["check_cutoff", "check_order", "check_window", "check_positive", "savgol_min_window",
-           "butterworth", "butterworth_sos", "butterworth_pad", "butterworth_gain2", "zero_phase_fft", "savgol",
-           "gaussian", "despike", "running_median"]
+           "butterworth", "butterworth_sos", "butterworth_pad", "butterworth_gain2", "zero_phase_fft",
+           "savgol", "gaussian", "despike", "running_median"]
 
 
 def check_positive(value, option: str, what: str = "a positive number") -> float:

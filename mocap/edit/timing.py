@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from mocap.edit.filters import butterworth
-from mocap.edit.interpolate import check_method, sample
+from mocap.edit.filters import butterworth, butterworth_rows
+from mocap.edit.interpolate import check_method, sample, sample_lowpassed
 from mocap.edit.signals import check_cutoff, check_positive
 from mocap.errors import UsageError
 from mocap.motion import Motion
@@ -26,12 +26,25 @@ ANTIALIAS = 0.9  # low-pass cutoff as a fraction of the output's Nyquist frequen
 ANTIALIAS_ORDER = 8  # sharp: flat to 0.7 of the output's Nyquist (-0.1 dB), -16 dB at it, -40 dB at 1.2 times
 
 
-def _antialiased(motion: Motion, step: float, lowpass: bool) -> Motion:
-    """The motion low-passed for reading it ``step`` source frames per output frame (no-op if step <= 1)."""
+def _antialias_cutoff(motion: Motion, step: float, lowpass: bool) -> float | None:
+    """The anti-alias cutoff (Hz) for reading the motion ``step`` source frames per output frame, or None
+    where no low-pass is needed (step <= 1, ``lowpass`` False, or under 3 frames)."""
     if not lowpass or step <= 1.0 + 1e-12 or motion.n_frames < 3:
-        return motion
-    cutoff = check_cutoff(ANTIALIAS * motion.fps / (2.0 * step), motion.fps)
-    return butterworth(motion, cutoff, order=ANTIALIAS_ORDER)
+        return None
+    return check_cutoff(ANTIALIAS * motion.fps / (2.0 * step), motion.fps)
+
+
+def _sample(motion: Motion, src: np.ndarray, frame_time: float, method: str, step: float,
+            lowpass: bool) -> Motion:
+    """The motion, low-passed where ``step`` calls for it, sampled at source frames ``src``. For the cubic
+    the low-pass and the spline are fused (``sample_lowpassed``): the same result, two transposes fewer."""
+    cutoff = _antialias_cutoff(motion, step, lowpass)
+    if cutoff is None:
+        return sample(motion, src, frame_time, method)
+    if method == "cubic":
+        fn, mean_window = butterworth_rows(motion.fps, cutoff, ANTIALIAS_ORDER)
+        return sample_lowpassed(motion, src, frame_time, fn, mean_window)
+    return sample(butterworth(motion, cutoff, order=ANTIALIAS_ORDER), src, frame_time, method)
 
 
 def _count(span: float) -> int:
@@ -45,7 +58,7 @@ def speed(motion: Motion, factor: float, method: str = "cubic", lowpass: bool = 
     check_method(method)
     n = _count((motion.n_frames - 1) / factor)
     src = np.arange(n) * factor
-    return sample(_antialiased(motion, factor, lowpass), src, motion.frame_time, method)
+    return _sample(motion, src, motion.frame_time, method, factor, lowpass)
 
 
 def resample(motion: Motion, fps: float, method: str = "cubic", lowpass: bool = True) -> Motion:
@@ -54,7 +67,7 @@ def resample(motion: Motion, fps: float, method: str = "cubic", lowpass: bool = 
     check_method(method)
     step = (1.0 / fps) / motion.frame_time  # source frames per output frame
     n = _count((motion.n_frames - 1) / step)
-    return sample(_antialiased(motion, step, lowpass), np.arange(n) * step, 1.0 / fps, method)
+    return _sample(motion, np.arange(n) * step, 1.0 / fps, method, step, lowpass)
 
 
 def timewarp(motion: Motion, keys, method: str = "cubic") -> Motion:
