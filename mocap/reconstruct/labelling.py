@@ -10,7 +10,9 @@ trajectories are cut into pieces where needed (swap repair) and every piece gets
    spread: within ``tol_exact`` of an exact distance with a spread under ``rigid_spread``, or inside the
    bounds within ``tol_bound``). A branch-and-bound search over the segments with two or more markers
    picks, per segment, the trajectories matching its exact distances (and, with three or more, a rigid
-   Kabsch fit within ``tol_exact``); distances cannot tell a mirror image, so a trunk segment (root to
+   Kabsch fit within ``tol_exact``; adjacent segments agree on their joint within ``joint_tol``: where one
+   side's fit places it, it lies at exact distances from the other side's markers, and two fits put it
+   at one place); distances cannot tell a mirror image, so a trunk segment (root to
    head) must stand within ``upright_tolerance_deg`` of upright, the trunk must fit the rest template as
    one body within ``trunk_tol`` and its segments turn less than ``trunk_twist_deg`` from one another,
    and a limb marker on the wrong side of the trunk costs half a missing marker (cost: 10 per marker
@@ -26,12 +28,18 @@ trajectories are cut into pieces where needed (swap repair) and every piece gets
    markers (its segment's, then the adjacent segments') to the piece's first (last) frame, within
    ``pred_tol`` plus ``pred_growth`` per frame of gap (up to ``pred_max_gap`` frames). Without exact
    evidence the prediction must be within half its tolerance; short pieces (stray ghosts mostly) need
-   exact evidence within half of ``tol_exact``. The best label must beat the second by ``margin``.
+   exact evidence within half of ``tol_exact``. The joints placed by the fits of the adjacent segments
+   (three or more labelled markers) must lie at the label's exact distances (median error under
+   ``joint_tol``; costed like an exact distance). The best label must beat the second by ``margin``.
 3. **Re-seeding** where long unlabelled pieces remain: the seed search over a window there, the labelled
    pieces keeping their labels; then propagation near it.
 4. **Swap repair**: a labelled sample whose mean exact-distance error to its segment's other markers
    exceeds ``tol_exact`` cuts its piece there; the part before keeps its label, the rest is labelled
    again by steps 2-3 (a piece that changes label counts as a swap repaired).
+
+Where the skeleton's rest pose does not stand (`Template.standing`), up is each trunk segment's own trunk
+bone, the side of a limb marker is taken in its attachment segment's own frame, and the trunk-as-one-body
+checks are skipped. Frame counts are meant at 120 Hz and shrink with the rate below it (`_for_rate`).
 
 Output: `Markers` with the marker set's names in its order, NaN where unlabelled; ``residuals`` carried
 from the trajectories. Info: ``confidence`` per marker (0 to 1, samples-weighted over its pieces: how far
@@ -79,7 +87,8 @@ class LabelOptions:
     split a trajectory; max_nodes: search budget of the seed; max_reseeds: further searches where long
     unlabelled pieces remain; max_gap: frames a label's prediction reaches across a gap; pred_tol,
     pred_growth: tolerance of the neighbour prediction (metres, plus metres per frame of gap);
-    pred_max_gap: frames beyond which a prediction is no evidence."""
+    pred_max_gap: frames beyond which a prediction is no evidence; joint_tol: largest disagreement of two
+    adjacent segments' rigid fits (three or more markers each) on the joint between them at the seed."""
 
     seed_frames: int = 30
     seed_stats_frames: int = 120
@@ -103,6 +112,7 @@ class LabelOptions:
     pred_tol: float = 0.03
     pred_growth: float = 0.0005
     pred_max_gap: int = 60
+    joint_tol: float = 0.02
 
 
 class _Seed:
@@ -155,6 +165,9 @@ class _Seed:
         self.fixed = np.full(c, -1, dtype=np.int64) if fixed is None else np.asarray(fixed, dtype=np.int64)
         self.n_exact = tpl.exact.sum(axis=1)
         self.cos_up = np.cos(np.radians(opt.upright_tolerance_deg))
+        self.up = (tpl.up if tpl.up is not None else np.tile([0.0, 0.0, 1.0], (m, 1)))
+        self.attach = (np.unique(tpl.side_joint[tpl.side_joint >= 0]) if tpl.side_joint is not None
+                       else np.zeros(0, dtype=np.int64))
         self.group_of = np.full(m, -1)
         for g, idx in enumerate(tpl.groups):
             self.group_of[idx] = g
@@ -170,15 +183,40 @@ class _Seed:
         fit = rigid_fit(self.tpl.rest[idx], self.y[asg[idx]])
         if not np.isfinite(fit.rms) or fit.rms > self.opt.tol_exact:
             return False
-        if self.tpl.upright[a] and fit.R[2, 2] < self.cos_up:
+        if self.tpl.upright[a] and (fit.R @ self.up[a])[2] < self.cos_up:
             return False
         return True
+
+    def _attach_fits(self, asg: np.ndarray) -> dict:
+        """For a template whose rest pose does not stand: per trunk joint with mirror limbs and three or
+        more labelled markers, the rigid fit of its markers (rest to the window)."""
+        out = {}
+        for c in self.attach:
+            idx = np.flatnonzero((self.tpl.joint == c) & (asg >= 0))
+            if idx.size >= 3:
+                out[c] = rigid_fit(self.tpl.rest[idx], self.y[asg[idx]])
+        return out
+
+    def _lateral(self, labels: np.ndarray, frags: np.ndarray, fits: dict) -> np.ndarray:
+        """(L, F) how far candidate ``frags`` lie on label ``labels``' own side of its attachment's plane
+        of symmetry (metres, in that segment's frame; > 0 right side; NaN where no fit tells)."""
+        out = np.full((labels.size, frags.size), np.nan)
+        sj = self.tpl.side_joint
+        for i, a in enumerate(labels.tolist()):
+            fit = fits.get(int(sj[a])) if sj[a] >= 0 else None
+            if fit is None:
+                continue
+            local = (self.y[frags] - fit.dst_mean) @ fit.R + fit.src_mean
+            out[i] = (local - self.tpl.side_mid[a]) @ self.tpl.side_axis[a]
+        return out
 
     def _trunk_ok(self, asg: np.ndarray) -> bool:
         """The trunk's labelled markers (root to head) fit the rest template as one body within
         ``trunk_tol``, and its segments with three or more labelled markers turn less than
         ``trunk_twist_deg`` from one another (a head facing backwards, or front and back markers
         swapped, do not)."""
+        if not self.tpl.standing:  # the rest pose is no body pose: each segment's own fit is all there is
+            return True
         idx = np.flatnonzero(self.tpl.upright & (asg >= 0))
         if idx.size < 4 or np.unique(self.tpl.joint[idx]).size < 2:
             return True
@@ -251,6 +289,7 @@ class _Seed:
         self.hmat = [np.array([h for h, _ in hs], dtype=np.int64).reshape(len(hs), u.size)
                      for hs, u in zip(hyps, units, strict=True)]
         self.hcost = [np.array([c for _, c in hs], dtype=np.float64) for hs in hyps]
+        self._joint_predictions()
         asg = np.full(self.m, -1, dtype=np.int64)
         fc = np.flatnonzero(self.fixed >= 0)
         asg[self.fixed[fc]] = fc
@@ -266,11 +305,104 @@ class _Seed:
                 idx = self._filter(v, idx, out_l, asg[out_l])
             if inside.all():
                 idx = idx[:1]
+            elif self.adj:  # the joints shared with segments already labelled
+                idx = self._joint_consistent(v, idx, asg)
             opts[v] = idx
         if units:
             self._dfs_units(asg, opts, 0.0)
         best = self._unique(self.best) if self.best is not None else asg
         return self._singles(best)
+
+    def _joint_predictions(self) -> None:
+        """Per unit and hypothesis with three or more markers: where its rigid fit puts the segment's own
+        joint and its children's joints (NaN otherwise). Adjacent segments must agree on the joint between
+        them within ``joint_tol``: the check that tells apart segments whose markers happen to form
+        alike triangles (three markers on every segment)."""
+        tpl = self.tpl
+        self.adj = {}
+        self.jpred = []
+        if tpl.joint_rest is None:
+            self.jpred = [None] * len(self.units)
+            return
+        ujoint = [int(tpl.joint[u[0]]) for u in self.units]
+        unit_of = {j: v for v, j in enumerate(ujoint)}
+        for v, j in enumerate(ujoint):
+            p = int(tpl.parents[j])
+            if p in unit_of:
+                w = unit_of[p]
+                self.adj.setdefault(v, []).append((w, j))  # w (parent) and v share joint j
+                self.adj.setdefault(w, []).append((v, j))
+        for v, u in enumerate(self.units):
+            hm = self.hmat[v]
+            j = ujoint[v]
+            pred = {}
+            if hm.shape[0]:
+                valid = hm >= 0
+                n3 = valid.sum(axis=1) >= 3
+                src = np.broadcast_to(tpl.rest[u], hm.shape + (3,))
+                dst = np.where(valid[..., None], self.y[np.maximum(hm, 0)], 0.0)
+                shared = [j] + [jj for _w, jj in self.adj.get(v, []) if jj != j]
+                if n3.any():
+                    fit = rigid_fit(src[n3], dst[n3], valid[n3].astype(float))
+                    for jj in shared:
+                        pj = np.full((hm.shape[0], 3), np.nan)
+                        pj[n3] = fit.dst_mean + np.einsum("nij,nj->ni", fit.R,
+                                                          tpl.joint_rest[jj] - fit.src_mean)
+                        pred[jj] = pj
+            self.jpred.append(pred)
+
+    def _pair_keep(self, w: int, idx: np.ndarray, v: int, hv: np.ndarray, kv: int, jj: int) -> np.ndarray:
+        """The hypotheses ``idx`` of unit ``w`` consistent on joint ``jj`` with unit ``v`` placed as ``hv``
+        (hypothesis ``kv``, -1 if not one of v's): a joint is a point of both segments, so where one
+        side's fit (three or more markers) places it, it lies at exact distances from the other side's
+        markers, and two fits place it at one spot (within ``joint_tol``)."""
+        tol = self.opt.joint_tol
+        tpl = self.tpl
+        keep = np.ones(idx.size, dtype=bool)
+        hm = self.hmat[w][idx]  # (n, k)
+        pv = self.jpred[v].get(jj) if kv >= 0 else None
+        pv = pv[kv] if pv is not None and np.isfinite(pv[kv]).all() else None
+        if pv is not None:
+            valid = hm >= 0
+            d = np.linalg.norm(self.y[np.maximum(hm, 0)] - pv, axis=-1)
+            want = np.linalg.norm(tpl.rest[self.units[w]] - tpl.joint_rest[jj], axis=-1)
+            keep &= np.where(valid, np.abs(d - want[None]), 0.0).max(axis=1) <= tol
+        pw = self.jpred[w].get(jj)
+        if pw is not None:
+            pw = pw[idx]  # (n, 3), NaN for hypotheses of fewer than three markers
+            if pv is not None:
+                keep &= ~(np.linalg.norm(pw - pv, axis=1) > tol)
+            sel = hv >= 0
+            if sel.any():
+                d = np.linalg.norm(self.y[hv[sel]][None] - pw[:, None], axis=-1)  # (n, s)
+                want = np.linalg.norm(tpl.rest[self.units[v][sel]] - tpl.joint_rest[jj], axis=-1)
+                keep &= ~(np.abs(d - want[None]).max(axis=1) > tol)
+        return idx[keep]
+
+    def _joint_filter(self, v: int, k: int, opts: dict) -> dict:
+        """``opts`` with the hypotheses of units adjacent to ``v`` that disagree with ``v``'s hypothesis
+        ``k`` on their shared joint dropped."""
+        if not self.adj.get(v):
+            return opts
+        out = dict(opts)
+        hv = self.hmat[v][k]
+        for w, jj in self.adj[v]:
+            if w in out and out[w].size:
+                out[w] = self._pair_keep(w, out[w], v, hv, k, jj)
+        return out
+
+    def _joint_consistent(self, v: int, idx: np.ndarray, asg: np.ndarray) -> np.ndarray:
+        """The hypotheses ``idx`` of unit ``v`` consistent on the shared joints with the adjacent
+        segments placed in ``asg``."""
+        for w, jj in self.adj.get(v, []):
+            if not idx.size:
+                break
+            hw = asg[self.units[w]]
+            if not (hw >= 0).any():
+                continue
+            kw = np.flatnonzero((self.hmat[w] == hw).all(axis=1)) if self.hmat[w].size else np.zeros(0, int)
+            idx = self._pair_keep(v, idx, w, hw, int(kw[0]) if kw.size else -1, jj)
+        return idx
 
     def _singles(self, asg: np.ndarray) -> np.ndarray:
         """The labels left (single markers, and markers of segments seen alone): a label goes to a
@@ -290,17 +422,49 @@ class _Seed:
                                    asg[placed][None, None, :]].all(axis=2)
             else:
                 feas = np.ones((free_l.size, free_f.size), dtype=bool)
-            side = self._side_of(asg)
+            side = self._side_of(asg) if self.tpl.standing else None
+            if not self.tpl.standing:
+                lat = self._lateral(free_l, free_f, self._attach_fits(asg))
+                feas &= ~(lat <= 0)
             if side is not None:
                 limb = ~self.tpl.upright[free_l] & (np.abs(self.tpl.rest[free_l, 0]) >= 0.1)
                 want = np.sign(self.tpl.rest[free_l, 0])
                 feas &= ~limb[:, None] | (np.sign(side[free_f])[None, :] == want[:, None])
+            if self.adj:
+                feas &= self._joint_feasible(asg, free_l, free_f)
             one = (feas.sum(axis=1) == 1) & (feas.sum(axis=0)[np.argmax(feas, axis=1)] == 1)
             if not one.any():
                 break
             for i in np.flatnonzero(one):
                 asg[free_l[i]] = free_f[int(np.argmax(feas[i]))]
         return asg
+
+    def _joint_feasible(self, asg: np.ndarray, labels: np.ndarray, frags: np.ndarray) -> np.ndarray:
+        """(L, F) False where a joint placed by an adjacent segment's fit is not at the label's exact
+        distance from the trajectory (within ``joint_tol``)."""
+        out = np.ones((labels.size, frags.size), dtype=bool)
+        unit_of = np.full(self.m, -1)
+        for v, u in enumerate(self.units):
+            unit_of[u] = v
+        placed = {}
+        for i, a in enumerate(labels.tolist()):
+            v = int(unit_of[a])
+            if v < 0:
+                continue
+            for w, jj in self.adj.get(v, []):
+                key = (w, jj)
+                if key not in placed:
+                    hw = asg[self.units[w]]
+                    pv = self.jpred[w].get(jj)
+                    kw = (np.flatnonzero((self.hmat[w] == hw).all(axis=1))
+                          if pv is not None and (hw >= 0).sum() >= 3 else np.zeros(0, dtype=np.int64))
+                    placed[key] = pv[kw[0]] if kw.size and np.isfinite(pv[kw[0]]).all() else None
+                pos = placed[key]
+                if pos is None:
+                    continue
+                want = float(np.linalg.norm(self.tpl.rest[a] - self.tpl.joint_rest[jj]))
+                out[i] &= np.abs(np.linalg.norm(self.y[frags] - pos, axis=1) - want) <= self.opt.joint_tol
+        return out
 
     def _side_of(self, asg: np.ndarray):
         """(C,) lateral coordinate of every candidate in the trunk's frame (rest axes), or None."""
@@ -332,6 +496,8 @@ class _Seed:
             idx = np.flatnonzero(same)
             if idx.size and others.size:
                 idx = self._filter(v, idx, others, asg[others])
+            if idx.size and self.adj:
+                idx = self._joint_consistent(v, idx, asg)
             cost_now = self.hcost[v][np.flatnonzero([np.array_equal(h, h_now) for h in hm])]
             base = float(cost_now.min()) if cost_now.size else 0.0
             idx = idx[self.hcost[v][idx] < base + 1.0] if idx.size else idx
@@ -360,7 +526,15 @@ class _Seed:
 
     def _side_errors(self, asg: np.ndarray) -> int:
         """Limb markers on the wrong side of the trunk's plane of symmetry (left markers to the right):
-        distances cannot tell a mirror image, the trunk's orientation can."""
+        distances cannot tell a mirror image, the trunk's orientation can (without a standing rest pose:
+        each limb's attachment segment's own frame)."""
+        if not self.tpl.standing:
+            lab = np.flatnonzero((self.tpl.side_joint >= 0) & (asg >= 0))
+            if not lab.size:
+                return 0
+            fits = self._attach_fits(asg)
+            lat = np.diagonal(self._lateral(lab, asg[lab], fits))
+            return int((lat <= 0).sum())
         idx = np.flatnonzero(self.tpl.upright & (asg >= 0))
         if idx.size < 3:
             return 0
@@ -416,7 +590,7 @@ class _Seed:
             if trunk and not self._trunk_ok(asg):
                 asg[unit] = -1
                 continue
-            sub = {v: self._filter(v, i, unit, h) for v, i in rest.items()}
+            sub = self._joint_filter(u, int(k), {v: self._filter(v, i, unit, h) for v, i in rest.items()})
             self._dfs_units(asg, sub, cost + c)
             asg[unit] = -1
             if self.nodes > self.opt.max_nodes or self.best_cost <= self.floor:
@@ -443,12 +617,71 @@ class _State:
         k = min(6, max(m - 1, 1))
         nb = np.argsort(key, axis=1)[:, :k]
         self.neighbours = nb
+        # Joint evidence: a joint is a point of the two segments it joins, so its distance to each marker
+        # of one is exact; where the other segment has three or more labelled markers, its fit places
+        # the joint. Per label up to K joints: index into the (F, 2J) predictions (J + j: by j's own
+        # segment, j: by its parent's), and the exact distance (NaN: none).
+        self._setup_joints()
         # pieces: column, first frame, last frame (inclusive), label (-1), confidence, previous label
         self.pieces: list[list] = []
         for t in range(self.x.shape[1]):
             fr = np.flatnonzero(self.vis[:, t])
             if fr.size:
                 self.pieces.append([t, int(fr[0]), int(fr[-1]), -1, 0.0, -1])
+
+    def _setup_joints(self) -> None:
+        tpl = self.tpl
+        m = tpl.rest.shape[0]
+        self.jgroups = [g for g in tpl.groups if g.size >= 3]
+        self.jp = None
+        self.jdirty = True
+        if tpl.joint_rest is None or not self.jgroups:
+            self.jidx = np.zeros((m, 0), dtype=np.int64)
+            self.jwant = np.zeros((m, 0))
+            return
+        n_j = tpl.joint_rest.shape[0]
+        fitted = {int(tpl.joint[g[0]]) for g in self.jgroups}
+        rows = []
+        for a in range(m):
+            s_ = int(tpl.joint[a])
+            r = []
+            p = int(tpl.parents[s_])
+            if p in fitted:
+                r.append((s_, s_))  # s's own joint, placed by the parent's fit
+            for c in np.flatnonzero(tpl.parents == s_).tolist():
+                if c in fitted:
+                    r.append((n_j + c, c))  # a child's joint, placed by the child's fit
+            rows.append(r)
+        k = max((len(r) for r in rows), default=0)
+        self.jidx = np.full((m, k), -1, dtype=np.int64)
+        self.jwant = np.full((m, k), np.nan)
+        for a, r in enumerate(rows):
+            for i, (ix, jj) in enumerate(r):
+                self.jidx[a, i] = ix
+                self.jwant[a, i] = float(np.linalg.norm(tpl.rest[a] - tpl.joint_rest[jj]))
+
+    def joint_positions(self) -> np.ndarray:
+        """(F, 2J, 3) joints placed by the fits of the labelled segments (NaN where fewer than three of a
+        segment's markers are labelled); recomputed after labels change."""
+        if self.jp is not None and not self.jdirty:
+            return self.jp
+        tpl = self.tpl
+        n_f = self.lp.shape[0]
+        n_j = tpl.joint_rest.shape[0] if tpl.joint_rest is not None else 0
+        jp = np.full((n_f, 2 * n_j, 3), np.nan)
+        for g in self.jgroups:
+            sub = self.lp[:, g]
+            w = np.isfinite(sub).all(axis=-1)
+            ok = w.sum(axis=1) >= 3
+            if not ok.any():
+                continue
+            j = int(tpl.joint[g[0]])
+            fit = rigid_fit(tpl.rest[g], np.nan_to_num(sub[ok]), w[ok].astype(float))
+            kids = np.flatnonzero(tpl.parents == j)
+            for col, jj in [(n_j + j, j)] + [(int(c), int(c)) for c in kids]:
+                jp[ok, col] = fit.dst_mean + np.einsum("fij,fj->fi", fit.R, tpl.joint_rest[jj] - fit.src_mean)
+        self.jp, self.jdirty = jp, False
+        return jp
 
     def frames(self, p: int) -> np.ndarray:
         col, s, e = self.pieces[p][:3]
@@ -461,6 +694,7 @@ class _State:
         self.owner[fr, a] = p
         self.pieces[p][3] = a
         self.pieces[p][4] = conf
+        self.jdirty = True
 
     def clear(self, p: int) -> None:
         a = self.pieces[p][3]
@@ -468,6 +702,7 @@ class _State:
             fr = self.frames(p)
             self.lp[fr, a] = np.nan
             self.owner[fr, a] = -1
+            self.jdirty = True
         self.pieces[p][3] = -1
 
     def evaluate(self, p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -505,6 +740,21 @@ class _State:
             viol = np.fmax(tpl.lo[None] - dd, dd - tpl.hi[None])
         viol = np.where(np.isnan(viol), -np.inf, viol).max(axis=2)
         bad_frac = (viol > opt.tol_bound).mean(axis=0)
+        # Joints placed by the adjacent segments' fits: median over the frames of the mean distance error.
+        has_j = np.zeros(m, dtype=bool)
+        e_j = np.full(m, np.nan)
+        if self.jidx.shape[1]:
+            jp = self._jp_now[fr_e] if self._jp_now is not None else self.joint_positions()[fr_e]
+            pts = jp[:, np.maximum(self.jidx, 0)]  # (E, M, K, 3)
+            dj = np.abs(np.linalg.norm(pts - xi[:, None, None], axis=-1) - self.jwant[None])
+            dj = np.where((self.jidx >= 0)[None], dj, np.nan)
+            nj = np.isfinite(dj).sum(axis=2)
+            ej_t = np.where(nj > 0, np.nansum(dj, axis=2) / np.maximum(nj, 1), np.nan)  # (E, M)
+            has_j = (nj > 0).sum(axis=0) >= min(3, fr_e.size)
+            if has_j.any():
+                sub = np.sort(ej_t[:, has_j], axis=0)
+                kk = (np.isfinite(sub).sum(axis=0) - 1) // 2
+                e_j[has_j] = sub[kk, np.arange(sub.shape[1])]
         # Prediction from the label's neighbours, at both ends of the piece.
         pr = self._prediction(fr[0], fr[-1], self.x[fr[0], col], self.x[fr[-1], col], free)
         has_pr = np.isfinite(pr)
@@ -515,7 +765,9 @@ class _State:
         ok &= ~(~has_ex & has_pr & (pr > 3.0))
         if fr.size < opt.short_length:  # short pieces (stray ghosts mostly): exact evidence, and close
             ok &= has_ex & (e_med < 0.5 * opt.tol_exact) & ~(has_pr & (pr > 1.0))
-        c = (np.where(has_ex, (e_med / opt.tol_exact) ** 2, 3.0)
+        ok &= ~(has_j & (e_j > opt.joint_tol))
+        c = (np.where(has_j, (e_j / (0.5 * opt.tol_exact)) ** 2, 0.0)
+             + np.where(has_ex, (e_med / opt.tol_exact) ** 2, 3.0)
              + np.where(has_pr, 0.5 * np.minimum(pr, 2.0) ** 2, 2.0) + 10.0 * bad_frac)
         cost[ok] = c[ok]
         return cost, has_ex | has_pr
@@ -573,6 +825,7 @@ class _State:
         return out
 
     _rate = 120.0
+    _jp_now = None
 
 
 def _segment_errors(st: _State) -> np.ndarray:
@@ -617,6 +870,7 @@ def _passes(st: _State, pending: list[int], counts: dict, near: tuple[int, int] 
         dirty = {p for p in pending if st.pieces[p][1] <= hi and st.pieces[p][2] >= lo}
     for _pass in range(8):
         changed = []
+        st._jp_now = st.joint_positions()  # the joints as the labels stood at the pass's start
         for p in pending:
             if st.pieces[p][3] >= 0 or p not in dirty:
                 continue
@@ -707,13 +961,31 @@ def _reseed(st: _State, order: list[int], counts: dict) -> None:
                 return
 
 
+def _for_rate(opt: LabelOptions, rate: float) -> LabelOptions:
+    """The frame counts of ``opt`` are meant at 120 Hz: below that, the seed window, the trajectory
+    lengths that take part and the short-piece length shrink with the rate (the same time span), and
+    the prediction's tolerance grows faster per frame."""
+    from dataclasses import replace
+
+    if not np.isfinite(rate) or rate <= 0 or rate >= 120.0:
+        return opt
+    r = rate / 120.0
+
+    def sc(n: int, lo: int) -> int:
+        return max(min(n, lo), int(round(n * r)))
+
+    return replace(opt, seed_frames=sc(opt.seed_frames, 8),
+                   seed_min_length=sc(opt.seed_min_length, 6), short_length=sc(opt.short_length, 5),
+                   pred_growth=opt.pred_growth / r)
+
+
 def label_trajectories(tracks: Markers, markerset: MarkerSet, skeleton: Skeleton, *,
                        options: LabelOptions | None = None) -> tuple[Markers, dict]:
     """Label the trajectories ``tracks`` (metres, e.g. from `track`) with ``markerset`` on ``skeleton``.
 
     Returns (Markers named as the marker set, in its order, NaN where no trajectory carries the label;
     residuals from ``tracks``; filled None) and an info dict (see the module docstring)."""
-    opt = options or LabelOptions()
+    opt = _for_rate(options or LabelOptions(), float(tracks.rate))
     tpl = make_template(markerset, skeleton)
     m = len(markerset)
     st = _State(tracks, tpl, opt)
