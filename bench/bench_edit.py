@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -94,9 +95,14 @@ def main() -> None:
         args.out = str(ROOT / "docs" / "benchmarks.md")
 
     m = change_up(change_units(make_motion(args.frames), "m"), "z")
-    # Warm up every case on a short take first: imports and one-time set-up are not the operation's time.
-    for _, _, fn in cases(change_up(change_units(make_motion(200), "m"), "z"), m.fps):
+    # Warm up every case on a short take first (2,000 frames: long enough for the frequency-domain filter, so
+    # every compiled kernel variant is made here): imports and one-time set-up are not the operation's time.
+    t0 = time.perf_counter()
+    for _, _, fn in cases(change_up(change_units(make_motion(2000), "m"), "z"), m.fps):
         fn()
+    warm = time.perf_counter() - t0
+    print(f"warm-up on a 2,000-frame take (imports; numba kernels compiled, or loaded from numba's cache): "
+          f"{warm:.2f} s", flush=True)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows = []
     for op, what, fn in cases(m, m.fps):
@@ -120,17 +126,22 @@ def main() -> None:
         "",
         f"Machine: {machine()}, load average {load:.1f} at the start (other work on the machine slows the "
         f"timings; between runs on this shared machine the same case varies by up to about a third). "
-        f"Versions: {versions('numpy', 'scipy')}.",
+        f"Versions: {versions('numpy', 'scipy', 'numba')}.",
         "",
         text,
         "",
-        "Where the time goes: the filters lay each chunk of joints out frames last (one blocked transpose "
-        "each way), take the rotations' log map around a local mean (a triple box average), filter 360 rows "
-        "(60 rotations as rotation vectors, 180 position channels) and map back; the Butterworth runs as "
-        "its gain in the frequency domain (a real FFT and its inverse per row, whatever the order, so the "
-        "order-8 anti-alias filter of `speed` above 1 and `resample` to a lower rate costs what order 4 "
-        "does), and is fused with the resampling spline there. Resampling is a tridiagonal solve per chunk "
-        "of channels and one sparse matrix product; `slerp` evaluates two sines per output rotation.",
+        "Where the time goes: the filters' per-sample work runs in compiled numba kernels "
+        "(`mocap/edit/_jit.py`, strict IEEE arithmetic, on chunks of joints shared by two threads) that "
+        "read and write the take's own (frames, joints, 4) layout: gather frames last with hemisphere "
+        "continuity, a triple box mean, the log map, the row filter on 360 rows (60 rotations as rotation "
+        "vectors, 180 position channels), then the exponential map renormalised and scattered straight "
+        "back. The Butterworth runs as its gain in the frequency domain (a real FFT and its inverse per "
+        "row, whatever the order, so the order-8 anti-alias filter of `speed` above 1 and `resample` to a "
+        "lower rate costs what order 4 does), and is fused with the resampling spline there. Resampling is "
+        "a compiled tridiagonal solve per chunk of channels and one compiled pass of 4 spline weights per "
+        "output frame (quaternions renormalised as written); `slerp` evaluates two sines per output "
+        f"rotation. Warm-up (imports, and the numba kernels compiled or loaded from numba's cache) before "
+        f"the timings: {warm:.1f} s.",
         "",
     ]
     out = Path(args.out)

@@ -303,3 +303,77 @@ def test_fused_lowpass_resampling_is_filter_then_sample():
         assert np.abs(got.rotations - ref.rotations).max() <= 1e-15
         assert np.abs(got.positions - ref.positions).max() <= 1e-15
     assert speed(m, 1.5).n_frames == 2000 and resample(m, 100).n_frames == 2500
+
+
+# ------------------------------------------------------------------------------------ compiled kernels
+
+
+def _flipped_spiky(seed: int, n: int) -> Motion:
+    """A random motion with quaternion sign flips (continuity has work) and position spikes (despiking
+    has work), a constant joint and a few frames' worth of pi-size rotations (the far-centre path)."""
+    m = random_motion(seed, n)
+    rng = np.random.default_rng(seed)
+    rot, pos = m.rotations.copy(), m.positions.copy()
+    rot[rng.random(rot.shape[:2]) < 0.05] *= -1
+    rot[:, 2] = quat_normalize(np.array([0.3, 0.1, -0.2, 0.9]))  # a constant joint
+    spin = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), np.linspace(0, 40 * np.pi, n))
+    rot[:, 3] = spin  # a fast spin: far from its local mean
+    pos[rng.random(pos.shape) < 0.01] += 0.3
+    return m.replace(rotations=rot, positions=pos)
+
+
+_COMPILED_CASES = {
+    "butterworth": lambda m: butterworth(m, 6.0),
+    "butterworth joints": lambda m: butterworth(m, 6.0, joints=[m.skeleton.names[1], m.skeleton.names[3]]),
+    "savgol": lambda m: savgol(m, 11, 3),
+    "gaussian": lambda m: gaussian(m, 2.0),
+    "median 5": lambda m: median(m, 5),
+    "median 3": lambda m: median(m, 3, 2.0),
+    "median plain": lambda m: median(m, 5, 0.0),
+    "speed 1.5": lambda m: speed(m, 1.5),
+    "speed 0.5": lambda m: speed(m, 0.5),
+    "speed 0.5 slerp": lambda m: speed(m, 0.5, "slerp"),
+    "resample 60 to 40": lambda m: resample(m, 40),
+    "resample 60 to 40 no low-pass": lambda m: resample(m, 40, lowpass=False),
+}
+
+
+@pytest.mark.skipif(K.jit() is None, reason="numba kernels unavailable (MOCAP_NUMBA=0 or no numba)")
+@pytest.mark.parametrize("name", sorted(_COMPILED_CASES))
+@pytest.mark.parametrize("n", [40, 1500])  # 1500: the frequency-domain Butterworth
+def test_compiled_kernels_match_the_numpy_code(name, n, monkeypatch):
+    m = _flipped_spiky(3, n)
+    fast = _COMPILED_CASES[name](m)
+    monkeypatch.setattr(K, "_JIT_MODULE", False)  # the numpy code
+    ref = _COMPILED_CASES[name](m)
+    assert fast.n_frames == ref.n_frames
+    assert np.abs(fast.rotations - ref.rotations).max() < 1e-12, name
+    assert np.abs(np.linalg.norm(fast.rotations, axis=-1) - 1).max() < 1e-12
+    if name.startswith("median"):  # the same comparisons: bit for bit
+        assert np.array_equal(fast.positions, ref.positions), name
+    else:
+        assert np.abs(fast.positions - ref.positions).max() < 1e-12, name
+    assert np.array_equal(fast.rotations[:, 2], ref.rotations[:, 2])  # the constant joint, exactly
+
+
+@pytest.mark.skipif(K.jit() is None, reason="numba kernels unavailable (MOCAP_NUMBA=0 or no numba)")
+def test_compiled_median_and_box_rows():
+    rng = np.random.default_rng(4)
+    x = np.cumsum(rng.normal(size=(7, 900)), axis=1)
+    x[:, ::37] += 20.0
+    jit = K.jit()
+    for w in (3, 5):
+        xp = np.ascontiguousarray(K.odd_pad(x, w // 2))
+        out = np.empty_like(x)
+        jit.despike_rows(xp, w, 3.0 * 1.4826, out)
+        assert np.array_equal(out, signals._unflat(signals._despike_sorted(xp.reshape(-1), w, 3.0),
+                                                   x.shape[:-1], x.shape[1] + w - 1, x.shape[1]))
+        jit.median_rows(xp, w, out)
+        assert np.array_equal(out, signals._unflat(signals._window_median(xp.reshape(-1), w),
+                                                   x.shape[:-1], x.shape[1] + w - 1, x.shape[1]))
+    from mocap.edit.filters import _box3
+
+    for w in (2, 3, 40, 899, 2000):  # even and odd windows, and wider than the rows
+        out = np.empty_like(x)
+        jit.box3_rows(x, w, out)
+        assert np.abs(out - _box3(x, w)).max() < 1e-12 * np.abs(x).max()

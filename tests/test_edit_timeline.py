@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_edit_support import humanoid, max_angle_deg, random_motion, real_takes
 
@@ -123,6 +123,9 @@ def test_loop_is_cyclic(seed, n, data):
 
 @SETTINGS
 @given(seed=st.integers(0, 10_000), period=st.integers(60, 150), blend=st.integers(12, 40))
+# the clip's own motion at the start of the fade is at the limit: seam_weights' rounds used to oscillate
+# there (a frame held back to step 0 measured no fade, was let go the next round) and overshot by 1.3e-4
+@example(seed=115, period=115, blend=12)
 def test_loop_of_a_roughly_cyclic_clip_is_no_faster_than_the_clip(seed, period, blend):
     # one cycle plus the blend (the poses of the clip's end and start agree up to the root's travel)
     m = random_motion(seed, period + blend + 1, period=period / 60.0)

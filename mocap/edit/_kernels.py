@@ -27,12 +27,38 @@ __all__ = [
     "log_residual",
     "apply_residual",
     "odd_pad",
+    "jit",
 ]
 
 _PIECE = 32768  # samples per piece of the elementwise kernels (a few hundred kB per array: in cache)
 _CHUNK = 1 << 19  # samples (frames x joints) per joint chunk
 _BLOCK = 512  # frames per block of a transpose: the block's source rows and destination runs stay in cache
 _WORKERS = min(2, os.cpu_count() or 1)
+_JIT_MODULE = None  # the compiled kernels (``mocap.edit._jit``), False where unavailable
+
+
+def jit():
+    """The compiled kernels (``mocap.edit._jit``), or None (``MOCAP_NUMBA=0``, NUMBA_DISABLE_JIT or numba
+    broken: the numpy code runs). Imported on first use, so only commands that filter pay numba's start-up
+    (its compiled code loaded from the cache)."""
+    global _JIT_MODULE
+    if os.environ.get("MOCAP_NUMBA", "1") == "0":
+        return None
+    if _JIT_MODULE is None:
+        try:
+            import importlib
+
+            k = importlib.import_module("mocap.edit._jit")
+            if k.jit_disabled():
+                k = False
+        except Exception as e:  # e.g. no writable cache folder for numba: numpy will do
+            k = False
+            if not (isinstance(e, ImportError) and e.name == "numba"):
+                import warnings
+
+                warnings.warn(f"edit: compiled kernels unavailable ({e}); using numpy", stacklevel=2)
+        _JIT_MODULE = k
+    return _JIT_MODULE or None
 
 
 def joint_chunks(n_joints: int, n_frames: int, per_joint: int = 4):

@@ -56,8 +56,11 @@ def _fit(allowed: np.ndarray, shape: np.ndarray) -> np.ndarray:
     return steps / steps.sum()
 
 
+_LIVE_STEP = 1e-6  # weight steps below this do not measure the fade's displacement (see seam_weights)
+
+
 def seam_weights(skeleton, rot_a, pos_a, rot_b, pos_b, frame_time: float, limit: float,
-                 iterations: int = 12):
+                 iterations: int = 40):
     """(weights (N + 1,) of clip b, peak joint speed) over a window of N + 1 frames (rotations
     (N + 1, J, 4), positions (N + 1, P, 3) of both clips): no joint's world speed exceeds ``limit`` where
     that is possible (else the smallest peak found); smoothstep where the limit does not bind.
@@ -77,6 +80,7 @@ def seam_weights(skeleton, rot_a, pos_a, rot_b, pos_b, frame_time: float, limit:
     da, db = np.diff(pa, axis=0), np.diff(pb, axis=0)
     reach = 0.995 * limit * frame_time  # aim a little below the limit: the bounds are linearised
     best, best_peak = w, np.inf
+    fade = None
     for _ in range(iterations):
         rot, pos = crossfade(rot_a, pos_a, rot_b, pos_b, w)
         disp = np.diff(forward_kinematics(skeleton, rot, pos)[1], axis=0)  # (N, J, 3)
@@ -88,7 +92,13 @@ def seam_weights(skeleton, rot_a, pos_a, rot_b, pos_b, frame_time: float, limit:
         steps = np.diff(w)
         mid = 0.5 * (w[1:] + w[:-1])[:, None, None]
         own = (1.0 - mid) * da + mid * db
-        fade = (disp - own) / np.maximum(steps, 1e-12)[:, None, None]
+        # the fade's displacement per unit weight step, measured on this round's steps. Where a step is
+        # (nearly) 0 the measurement is rounding noise divided by ~0: keep the last round's there, else a
+        # frame held back in one round reads as unconstrained in the next and the rounds oscillate
+        # (overshooting the limit by ~1e-4 where a clip's own motion is at it).
+        live = (steps > _LIVE_STEP)[:, None, None]
+        measured = (disp - own) / np.where(live, steps[:, None, None], 1.0)
+        fade = measured if fade is None else np.where(live, measured, fade)
         a = np.einsum("njk,njk->nj", fade, fade)
         b = np.einsum("njk,njk->nj", own, fade)
         c = np.einsum("njk,njk->nj", own, own) - reach * reach

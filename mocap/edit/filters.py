@@ -9,9 +9,15 @@ over a window longer than the filter's, renormalised), each rotation is expresse
 Because the mean varies more slowly than the filter passes, the result has the filter's own response
 (a 6 Hz Butterworth removes a 60 Hz tremor of a joint, whatever its rotation), a constant stays constant
 and the output is unit length.
+
+The per-sample work around the row filter (gather with hemisphere continuity, local mean, log map, exp map,
+renormalisation, scatter back into (F, J, 4)) runs in the compiled kernels of ``mocap.edit._jit`` where
+numba is available, else as the numpy code of ``mocap.edit._kernels`` (the same results to ~1e-15).
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 
@@ -79,6 +85,31 @@ def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust:
     if rest.size:
         out[:, rest] = rot[:, rest]
 
+    jit = K.jit()
+    local = threading.local()
+
+    def work_jit(sl):
+        # compiled kernels: gathered frames last (hemisphere-continuous) straight from the (F, J, 4) take,
+        # log map, row filter, exp map scattered straight back: no transposes
+        js = joints[sl]
+        x = _scratch(local, "x", (js.size, 4, f))
+        moving = np.empty(js.size, dtype=np.bool_)
+        jit.gather_rotations(rot, js, x, moving)
+        if not moving.all():  # a constant joint is left exactly as it is (nothing to flip)
+            if sink is not None:
+                sink(js[~moving], x[~moving])
+            else:
+                out[:, js[~moving]] = rot[:, js[~moving]]
+            js, x = js[moving], x[moving]
+        if not js.size:
+            return
+        m, r = _residuals_jit(jit, x, fn, mean_window, robust, local)
+        if sink is not None:
+            jit.exp_scatter(m, r, x.transpose(2, 0, 1), np.arange(js.size))  # into x, frames last
+            sink(js, x)
+        else:
+            jit.exp_scatter(m, r, out, js)
+
     def work(sl):
         js = joints[sl]
         cols = _columns(js)
@@ -102,8 +133,45 @@ def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust:
         else:
             out[:, js] = K.transpose(q.reshape(-1, f)).reshape(f, js.size, 4)
 
-    K.parallel_map(work, K.joint_chunks(joints.size, f))
+    K.parallel_map(work if jit is None else work_jit, K.joint_chunks(joints.size, f))
     return out
+
+
+def _scratch(local, name: str, shape: tuple) -> np.ndarray:
+    """A C-contiguous work array of ``shape``, one per thread and name, reused between the chunks of one
+    call (fresh arrays per chunk measured ~0.1 s of page faults per call on a 100,000-frame take)."""
+    size = int(np.prod(shape))
+    flat = getattr(local, name, None)
+    if flat is None or flat.size < size:
+        flat = np.empty(size)
+        setattr(local, name, flat)
+    return flat[:size].reshape(shape)
+
+
+def _residuals_jit(jit, x: np.ndarray, fn, mean_window: int, robust: bool, local):
+    """(m (j, 4, F), filtered rotation vectors (j, 3, F)) of hemisphere-continuous quaternions x (j, 4, F)
+    by the compiled kernels: ``_filter_quaternions`` up to the exp map (``local``: the thread's scratch)."""
+    nj, _, f = x.shape
+    flat = x.reshape(-1, f)
+    if robust:
+        m = np.ascontiguousarray(signals.running_median(flat, mean_window)).reshape(nj, 4, f)
+    elif mean_window > 1:
+        m = _scratch(local, "m", (nj, 4, f))
+        jit.box3_rows(flat, mean_window, m.reshape(-1, f))
+    else:
+        m = x.copy()
+    r = _scratch(local, "r", (nj, 3, f))
+    big = np.empty(nj)
+    jit.log_rows(m, x, r, big)  # a zero centre (components cancelling) becomes the identity
+    far = big > _BIG_RESIDUAL ** 2
+    if far.any():  # fast spins: centre on the filtered components instead
+        xf = x[far]
+        mf = K.normalize(fn(xf.reshape(-1, f)).reshape(-1, 4, f).transpose(1, 0, 2))
+        m[far] = mf.transpose(1, 0, 2)
+        rf = np.empty((3,) + mf.shape[1:])
+        K.log_residual(mf, xf.transpose(1, 0, 2), rf)
+        r[far] = rf.transpose(1, 0, 2)
+    return m, fn(r.reshape(3 * nj, f)).reshape(nj, 3, f)
 
 
 def _filter_quaternions(x: np.ndarray, fn, mean_window: int, robust: bool) -> np.ndarray:

@@ -5,14 +5,18 @@
   by point reflection (``2 x[0] - x[k]``), so trends do not bend towards the last value.
 - ``slerp``: between the two neighbouring frames along the shortest arc, at constant angular speed.
 
-The spline's coefficients come from one tridiagonal solve over all channels at once (LAPACK ``dpttrs``),
-and sampling is one sparse matrix (4 weights per output frame, shared by every channel) applied to them as
-they are laid out, (F, J * 4) and (F, P * 3): no loops over frames. Rotations and positions are sampled on
-two threads side by side. After a low-pass (``sample_lowpassed``) the filtered channels go, chunk by chunk
-and still frames last, straight into the solve.
+The spline's coefficients come from one tridiagonal solve over all channels at once (the LDL^T factors of
+LAPACK's ``dpttrf``, applied by a compiled kernel, ``mocap.edit._jit.spline_solve``, or by ``dpttrs``
+without numba), and sampling is one sparse matrix (4 weights per output frame, shared by every channel)
+applied to them as they are laid out, (F, J * 4) and (F, P * 3) (compiled: ``spline_eval``, which also
+renormalises the quaternions as it writes them): no Python loops over frames. Rotations and positions
+are sampled on two threads side by side. After a low-pass (``sample_lowpassed``) the filtered channels
+go, chunk by chunk and still frames last, straight into the solve.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 
@@ -102,6 +106,11 @@ def spline_coefficients(x: np.ndarray):
     f, c = x.shape
     pad = min(_PAD, f - 1)
     n = f + 2 * pad
+    jit = K.jit()
+    if jit is not None:  # padding and solve in one compiled pass, straight into the row-major layout
+        coef = np.empty((n, c))
+        jit.spline_solve(x.T, np.arange(c, dtype=np.int64), pad, *_tridiagonal(n), coef)
+        return coef, pad
     xp = np.empty((n, c), order="F")  # LAPACK's layout: the solve then works in place
     _copy_rows(xp[pad:pad + f], x)
     if pad:
@@ -137,6 +146,17 @@ def sample_lowpassed(motion: Motion, src, frame_time: float, fn, mean_window: in
     w = cubic_matrix(src, f)
     nj, npos = motion.rotations.shape[1], motion.positions.shape[1]
 
+    jit = K.jit()
+    local = threading.local()
+
+    def _work(c: int) -> np.ndarray:
+        """(n, c) work space of the solve, one per thread, reused between chunks (a fresh 16 MB array per
+        chunk measured ~0.2 s of page faults per call on a 100,000-frame take)."""
+        flat = getattr(local, "flat", None)
+        if flat is None or flat.size < n * c:
+            flat = local.flat = np.empty(n * c)
+        return flat[:n * c].reshape(n, c)
+
     def solver(coef, width, rotations):
         def sink(idx, rows):
             if not idx.size:
@@ -144,22 +164,38 @@ def sample_lowpassed(motion: Motion, src, frame_time: float, fn, mean_window: in
             if rotations:
                 K.continuous(rows.transpose(1, 0, 2))  # hemisphere-continuous per joint, as the spline wants
             rows = rows.reshape(-1, f)
+            if jit is not None:  # padding, solve and sampling of the chunk in one compiled pass (no GIL)
+                cols = _index_columns(idx, width)
+                cols = np.arange(cols.start, cols.stop) if isinstance(cols, slice) else cols
+                jit.spline_solve_eval(np.ascontiguousarray(rows), pad, factors[0], factors[1], start, wts,
+                                      coef, cols.astype(np.int64), rotations, _work(rows.shape[0]))
+                return
             xt = np.empty((rows.shape[0], n))
             xt[:, pad:pad + f] = rows
             _store(coef, _index_columns(idx, width), _solve_padded(xt, f, pad, factors))
         return sink
 
+    if jit is not None:  # each chunk is sampled as it is solved: ``coef`` is then the output (K, C)
+        start, wts = w.indices[::4].astype(np.int64), w.data.reshape(src.size, 4)
+        rows_of = lambda c: src.size  # noqa: E731
+    else:
+        rows_of = lambda c: n  # noqa: E731
+
     def rotations():
-        coef = np.empty((n, nj * 4))
+        coef = np.empty((rows_of(4), nj * 4))
         filter_rotations(motion.rotations, fn, mean_window, sink=solver(coef, 4, True))
-        return _normalized((w @ coef).reshape(src.size, nj, 4))
+        if jit is not None:
+            return coef.reshape(src.size, nj, 4)
+        return _apply(w, coef, quat=True).reshape(src.size, nj, 4)
 
     def positions():
         if not npos:
             return np.zeros((src.size, 0, 3))
-        coef = np.empty((n, npos * 3))
+        coef = np.empty((rows_of(1), npos * 3))
         filter_frames(motion.positions.reshape(f, -1), fn, sink=solver(coef, 1, False))
-        return (w @ coef).reshape(src.size, npos, 3)
+        if jit is not None:
+            return coef.reshape(src.size, npos, 3)
+        return _apply(w, coef).reshape(src.size, npos, 3)
 
     # one after the other: each splits its channels over two threads already (running them side by side
     # as well measured no faster)
@@ -183,7 +219,27 @@ def cubic_matrix(src: np.ndarray, n: int):
     return csr_matrix((w.reshape(-1), cols.reshape(-1), np.arange(0, 4 * k + 1, 4)), shape=(k, m))
 
 
-def _cubic(x: np.ndarray, src: np.ndarray, matrix=None) -> np.ndarray:
+def _apply(w, coef: np.ndarray, quat: bool = False) -> np.ndarray:
+    """``w @ coef`` (K, C) for the sampling matrix w (``cubic_matrix``) and coefficients (n, C); ``quat``:
+    every 4 channels renormalised. Compiled: one fused pass over the output on up to two threads."""
+    jit = K.jit()
+    if jit is None:
+        out = w @ coef
+        if quat:
+            out = _normalized(out.reshape(out.shape[0], -1, 4)).reshape(out.shape)
+        return out
+    k = w.shape[0]
+    out = np.empty((k, coef.shape[1]))
+    start = w.indices[::4].astype(np.int64)
+    wts = w.data.reshape(k, 4)
+    step = max(1, -(-k // 8))
+    parts = [slice(a, min(a + step, k)) for a in range(0, k, step)]
+    _run([lambda sl=sl: jit.spline_eval(coef, start[sl], wts[sl], out[sl], quat) for sl in parts],
+         out.size)
+    return out
+
+
+def _cubic(x: np.ndarray, src: np.ndarray, matrix=None, quat: bool = False) -> np.ndarray:
     """(K, C) cubic spline of frames x (F, C >= 1) at ``src``."""
     f = x.shape[0]
     if f < 3:  # one or two frames: linear
@@ -191,7 +247,7 @@ def _cubic(x: np.ndarray, src: np.ndarray, matrix=None) -> np.ndarray:
         return x[i] * (1.0 - u)[:, None] + x[i + 1] * u[:, None] if f == 2 else np.repeat(x, src.size, 0)
     coef, _ = spline_coefficients(x)
     w = cubic_matrix(src, f) if matrix is None else matrix
-    return w @ coef
+    return _apply(w, coef, quat)
 
 
 def _continuous(rot: np.ndarray) -> np.ndarray:
@@ -221,9 +277,17 @@ def sample_rotations(rot: np.ndarray, src: np.ndarray, method: str = "cubic", ma
         return np.repeat(rot, src.size, axis=0)
     q = _continuous(rot)
     if method == "cubic":
-        return _normalized(_cubic(q.reshape(f, -1), src, matrix).reshape(src.size, j, 4))
+        if f < 3:
+            return _normalized(_cubic(q.reshape(f, -1), src, matrix).reshape(src.size, j, 4))
+        return _cubic(q.reshape(f, -1), src, matrix, quat=True).reshape(src.size, j, 4)
     i, u = _cells(src, f)
     om, inv_sin = _arcs(q)
+    jit = K.jit()
+    if jit is not None:
+        out = np.empty((src.size, j, 4))
+        qc = np.ascontiguousarray(q)
+        jit.slerp_eval(qc, i.astype(np.int64), u, om, inv_sin, out)
+        return out
     out = np.empty((src.size, j, 4))
     n = min(_SLERP_PIECE, src.size)
     q0, q1 = np.empty((n, j, 4)), np.empty((n, j, 4))

@@ -15,8 +15,9 @@ x[k]``), so a linear trend (a walking root) passes unchanged and a constant stay
   median absolute deviation within the window) from the running median over ``window`` frames are replaced
   by that median (on a locally monotone stretch the median is the sample itself: nothing changes);
   ``threshold = 0`` is the plain running median.
-  Windows of 3 and 5 frames are sorted by a sorting network in one fused pass (``_despike_sorted``); wider
-  ones select the median and the median absolute deviation with selection networks.
+  Windows of 3 and 5 frames are sorted by a sorting network in one fused pass (compiled, in registers:
+  ``mocap.edit._jit.despike_rows``; without numba ``_despike_sorted``, bit for bit the same); wider ones
+  select the median and the median absolute deviation with selection networks.
 """
 
 from __future__ import annotations
@@ -168,7 +169,8 @@ def gaussian(x: np.ndarray, sigma: float) -> np.ndarray:
     from scipy.ndimage import gaussian_filter1d
 
     n = x.shape[-1]
-    pad = min(n - 1, int(4.0 * sigma + 0.5))
+    radius = int(4.0 * sigma + 0.5)
+    pad = min(n - 1, radius)
     y = gaussian_filter1d(odd_pad(x, pad), sigma, axis=-1, mode="nearest", truncate=4.0)
     return y[..., pad:pad + n] if pad > 0 else y
 
@@ -269,6 +271,11 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
     h, w, flat, rows, stride = _windows(x, window)
     if h <= 0:
         return x.copy()
+    jit = _jit(w)
+    if jit is not None:
+        out = np.empty(x.shape[:-1] + (n,))
+        jit.median_rows(flat.reshape(-1, stride), w, out.reshape(-1, n))
+        return out
     if w > 15:
         from scipy.ndimage import median_filter
 
@@ -332,6 +339,15 @@ def _despike_sorted(flat: np.ndarray, w: int, threshold: float) -> np.ndarray:
     return out
 
 
+def _jit(w: int):
+    """The compiled kernels for windows of 3 or 5 frames (sorting networks in registers), else None."""
+    if w not in _SORT_NETWORK:
+        return None
+    from mocap.edit._kernels import jit
+
+    return jit()
+
+
 def despike(x: np.ndarray, window: int = 5, threshold: float = 3.0) -> np.ndarray:
     """Rows of ``x`` (..., F) with spikes replaced by the running median (a Hampel filter): a sample is a
     spike when it is further from the median of its window than ``threshold`` times 1.4826 x the median
@@ -340,6 +356,11 @@ def despike(x: np.ndarray, window: int = 5, threshold: float = 3.0) -> np.ndarra
     h, w, flat, rows, stride = _windows(x, window)
     if h <= 0:
         return x.copy()
+    jit = _jit(w) if threshold > 0 else None
+    if jit is not None:
+        out = np.empty(x.shape[:-1] + (n,))
+        jit.despike_rows(flat.reshape(-1, stride), w, threshold * 1.4826, out.reshape(-1, n))
+        return out
     if threshold > 0 and w in _SORT_NETWORK:
         return _unflat(_despike_sorted(flat, w, threshold), rows, stride, n)
     if w > 15:
