@@ -60,7 +60,7 @@ _LIVE_STEP = 1e-6  # weight steps below this do not measure the fade's displacem
 
 
 def seam_weights(skeleton, rot_a, pos_a, rot_b, pos_b, frame_time: float, limit: float,
-                 iterations: int = 40):
+                 iterations: int = 12):
     """(weights (N + 1,) of clip b, peak joint speed) over a window of N + 1 frames (rotations
     (N + 1, J, 4), positions (N + 1, P, 3) of both clips): no joint's world speed exceeds ``limit`` where
     that is possible (else the smallest peak found); smoothstep where the limit does not bind.
