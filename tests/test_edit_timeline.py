@@ -184,3 +184,20 @@ def test_mismatched_skeletons_and_rates_are_clear_errors():
     with pytest.raises(MocapError, match="3 joints instead of 12"):
         paste(m, Motion(fewer, m.rotations[:, :3], m.positions, m.frame_time), at=3)
     assert other.n_frames == 50
+
+
+# Known, open (issue 7): two examples hypothesis found where seam_weights' rounds converge too slowly. The
+# code before the numba kernels gives the same values, so they are not from them. Strict: a fix must remove
+# the marker.
+@pytest.mark.xfail(strict=True, reason="seam_weights converges too slowly here: 1.4e-3 over the clips' speed "
+                                       "after 12 rounds (1.16e-3 after 100)")
+def test_known_slow_seam_convergence():
+    test_blended_seam_is_no_faster_than_the_clips.hypothesis.inner_test(seed=295, k=55, gap=4, blend=39)
+
+
+@pytest.mark.xfail(strict=True, reason="a loop of a clip that is not cyclic peaks at 1.5016 x the clip's "
+                                       "fastest joint against the test's heuristic 1.5")
+def test_known_loop_peak_of_a_non_cyclic_clip():
+    m = random_motion(104, 87)
+    out = loop(m, 24)
+    assert _speeds(concat(out, out)).max() <= _speeds(m).max() * 1.5
