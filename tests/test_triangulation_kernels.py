@@ -97,6 +97,7 @@ def test_bad_indices_are_errors(rig, backend):
 def test_numpy_fallback_without_numba(monkeypatch):
     """Where numba is not installed the numpy implementation is used, silently; where the kernels fail to
     import for another reason, with a warning."""
+    monkeypatch.delenv("MOCAP_NUMBA", raising=False)  # the import path is what is under test
     monkeypatch.setattr(tri, "_KERNELS", None)
     monkeypatch.delitem(sys.modules, "mocap.reconstruct._triangulation_kernels", raising=False)
     monkeypatch.setitem(sys.modules, "numba", None)  # import numba fails

@@ -23,15 +23,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import config, njit
+from numba import njit
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 _BLOCK = 256  # frames per block: the block's (F, J, 4) rows (256 x 1.9 kB for 60 joints) stay in L2
-
-
-def jit_disabled() -> bool:
-    """NUMBA_DISABLE_JIT is set (the kernels would then be plain Python)."""
-    return bool(config.DISABLE_JIT)
 
 
 @njit(**_JIT)
@@ -134,11 +129,17 @@ def exp_scatter(m, r, out, joints):
                 ox = mw * ex + mx * c + my * ez - mz * ey
                 oy = mw * ey - mx * ez + my * c + mz * ex
                 oz = mw * ez + mx * ey - my * ex + mz * c
-                n = math.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
-                out[t, j, 0] = ow / n
-                out[t, j, 1] = ox / n
-                out[t, j, 2] = oy / n
-                out[t, j, 3] = oz / n
+                _store_unit(out, t, j, ow, ox, oy, oz)
+
+
+@njit(**_JIT)
+def _store_unit(out, t, j, w, x, y, z):
+    """out[t, j] = (w, x, y, z) / |(w, x, y, z)|: a quaternion written renormalised."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    out[t, j, 0] = w / n
+    out[t, j, 1] = x / n
+    out[t, j, 2] = y / n
+    out[t, j, 3] = z / n
 
 
 @njit(**_JIT)
@@ -362,12 +363,7 @@ def slerp_eval(q, cell, u, om, inv_sin, out):
             x1 = q[i, j, 1] * a + q[i + 1, j, 1] * b
             x2 = q[i, j, 2] * a + q[i + 1, j, 2] * b
             x3 = q[i, j, 3] * a + q[i + 1, j, 3] * b
-            n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3)
-            out[k, j, 0] = x0 / n
-            out[k, j, 1] = x1 / n
-            out[k, j, 2] = x2 / n
-            out[k, j, 3] = x3 / n
-
+            _store_unit(out, k, j, x0, x1, x2, x3)
 
 
 @njit(**_JIT)

@@ -11,9 +11,10 @@ cache-sized blocks.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
+
+from mocap._numba import cpu_threads, import_kernels
+from mocap._numba import enabled as numba_enabled
 
 __all__ = [
     "joint_chunks",
@@ -33,31 +34,17 @@ __all__ = [
 _PIECE = 32768  # samples per piece of the elementwise kernels (a few hundred kB per array: in cache)
 _CHUNK = 1 << 19  # samples (frames x joints) per joint chunk
 _BLOCK = 512  # frames per block of a transpose: the block's source rows and destination runs stay in cache
-_WORKERS = min(2, os.cpu_count() or 1)
 _JIT_MODULE = None  # the compiled kernels (``mocap.edit._jit``), False where unavailable
 
 
 def jit():
     """The compiled kernels (``mocap.edit._jit``), or None (``MOCAP_NUMBA=0``, NUMBA_DISABLE_JIT or numba
-    broken: the numpy code runs). Imported on first use, so only commands that filter pay numba's start-up
-    (its compiled code loaded from the cache)."""
+    broken: the numpy code runs; `mocap._numba`)."""
     global _JIT_MODULE
-    if os.environ.get("MOCAP_NUMBA", "1") == "0":
+    if not numba_enabled():
         return None
     if _JIT_MODULE is None:
-        try:
-            import importlib
-
-            k = importlib.import_module("mocap.edit._jit")
-            if k.jit_disabled():
-                k = False
-        except Exception as e:  # e.g. no writable cache folder for numba: numpy will do
-            k = False
-            if not (isinstance(e, ImportError) and e.name == "numba"):
-                import warnings
-
-                warnings.warn(f"edit: compiled kernels unavailable ({e}); using numpy", stacklevel=2)
-        _JIT_MODULE = k
+        _JIT_MODULE = import_kernels("mocap.edit._jit", "edit")
     return _JIT_MODULE or None
 
 
@@ -72,7 +59,7 @@ def parallel_map(fn, items) -> list:
     """``[fn(item) for item in items]``, on up to two threads (numpy and scipy's filters release the GIL;
     each item is independent, so results do not depend on the scheduling)."""
     items = list(items)
-    workers = min(len(items), _WORKERS)
+    workers = min(len(items), 2, cpu_threads())
     if workers <= 1:
         return [fn(item) for item in items]
     from concurrent.futures import ThreadPoolExecutor

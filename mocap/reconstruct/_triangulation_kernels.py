@@ -17,17 +17,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import config, njit
+from numba import njit
 
 # no fastmath: strict IEEE arithmetic, so that a point's result does not depend on whether it fell in a
 # vectorised loop body or its scalar remainder (FMA contraction differs): bit-identical whatever the block
 # and thread split; and NaN / inf carry meaning here (failed points, views behind a camera)
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
-
-
-def jit_disabled() -> bool:
-    """NUMBA_DISABLE_JIT is set (the kernels would then be plain Python)."""
-    return bool(config.DISABLE_JIT)
 
 
 _POINT_BLOCK = 256  # points per block: ~100 KB of (C, B) arrays for 8 cameras, in L2

@@ -15,14 +15,15 @@ per batch; XLA was no faster, it did not vectorise these loops). ``MOCAP_NUMBA=0
 
 from __future__ import annotations
 
-import importlib
 import os
-import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from mocap._numba import cpu_threads as _n_threads
+from mocap._numba import enabled as numba_enabled
+from mocap._numba import import_kernels
 from mocap.camera_model import distort, undistort_points
 from mocap.cameras import CameraRig
 
@@ -36,36 +37,13 @@ _ROWS_PER_TASK = 16384  # rows per thread task: big enough to make the task over
 
 
 def _kernels():
-    """`_triangulation_kernels`, or None (numba not installed, or ``MOCAP_NUMBA=0``). Imported on first
-    use: numba's start-up (~0.3 s, compiled code from its cache) is paid only by commands that triangulate."""
+    """`_triangulation_kernels`, or None (numba not installed, or ``MOCAP_NUMBA=0``: `mocap._numba`)."""
     global _KERNELS
-    if os.environ.get("MOCAP_NUMBA", "1") == "0":
+    if not numba_enabled():
         return None
     if _KERNELS is None:
-        try:
-            k = importlib.import_module("mocap.reconstruct._triangulation_kernels")
-            if k.jit_disabled():  # NUMBA_DISABLE_JIT: the kernels would run as Python loops
-                k = False
-        except Exception as e:  # e.g. no writable cache folder for numba: numpy will do
-            k = False
-            if not (isinstance(e, ImportError) and e.name == "numba"):  # installed but broken: say why
-                warnings.warn(f"triangulation: compiled kernels unavailable ({e}); using numpy", stacklevel=2)
-        _KERNELS = k
+        _KERNELS = import_kernels("mocap.reconstruct._triangulation_kernels", "triangulation")
     return _KERNELS or None
-
-
-def _n_threads() -> int:
-    """The cores this process may use: its CPU affinity, capped by ``OMP_NUM_THREADS`` where set (what
-    `mocap batch` gives each worker as its share of the cores)."""
-    try:
-        n = max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        n = max(1, os.cpu_count() or 1)
-    try:
-        cap = int(os.environ.get("OMP_NUM_THREADS", "0"))
-    except ValueError:
-        cap = 0
-    return min(n, cap) if cap > 0 else n
 
 
 def _parallel(fn, n: int, *args) -> int:
