@@ -49,6 +49,9 @@ def cases(m, fps: float):
     keys = [edit.Key(int(f), int(j), rotation=quat_from_rotvec(rng.normal(size=3) * 0.3))
             for f, j in zip(rng.integers(0, n, 20), rng.integers(0, m.skeleton.n_joints, 20), strict=True)]
     window = min(60, max(2, n // 50))
+    # a take that is the interpolant of its frames at half the rate (as after resampling up): the way
+    # down checks that the plain samples hold all of it and skips the low-pass (the whole take is read)
+    upsampled = edit.resample(edit.resample(m, fps / 2, lowpass=False), fps)
     return [
         ("cut", f"frames {at(0.1):,} to {at(0.9):,}", lambda: edit.cut(m, at(0.1), at(0.9))),
         ("copy", f"{clip_len:,} frames pasted at {at(0.5):,}, blend {blend}",
@@ -58,13 +61,18 @@ def cases(m, fps: float):
         ("concat", f"the take after itself ({2 * n:,} frames), blend {blend}",
          lambda: edit.concat(m, m, blend=blend)),
         ("loop", f"blend {window}", lambda: edit.loop(m, window)),
-        ("speed", "factor 1.5 (anti-alias low-pass, cubic)", lambda: edit.speed(m, 1.5)),
-        ("speed", f"factor 0.5 ({2 * n:,} frames, cubic)", lambda: edit.speed(m, 0.5)),
-        ("speed", "factor 0.5, slerp", lambda: edit.speed(m, 0.5, "slerp")),
+        ("speed", "factor 2 (default: every frame kept, rate x 2)", lambda: edit.speed(m, 2)),
+        ("speed", "factor 1.5, `--fps same` (anti-alias low-pass, cubic)",
+         lambda: edit.speed(m, 1.5, fps="same")),
+        ("speed", f"factor 0.5, `--fps same` ({2 * n:,} frames, cubic)",
+         lambda: edit.speed(m, 0.5, fps="same")),
+        ("speed", "factor 0.5, `--fps same`, slerp", lambda: edit.speed(m, 0.5, "slerp", fps="same")),
         ("resample", f"{fps:g} to 60 fps (anti-alias low-pass)", lambda: edit.resample(m, 60)),
         ("resample", f"{fps:g} to 100 fps (anti-alias low-pass)", lambda: edit.resample(m, 100)),
         ("resample", f"{fps:g} to 60 fps, no low-pass (`--no-lowpass`)",
          lambda: edit.resample(m, 60, lowpass=False)),
+        ("resample", f"{fps:g} to {fps / 2:g} fps, the take up-sampled from {fps / 2:g} (no low-pass)",
+         lambda: edit.resample(upsampled, fps / 2)),
         ("resample", f"{fps:g} to 240 fps ({int(round(n * 240 / fps)):,} frames)",
          lambda: edit.resample(m, 240)),
         ("timewarp", "2 keys, PCHIP map",

@@ -172,6 +172,8 @@ def test_script_may_not_overwrite_a_file_it_reads(tmp_path):
     (["edit", "speed", "{w}", "-o", "{o}", "--factor", "0"], 2, "--factor must be a positive number"),
     (["edit", "speed", "{w}", "-o", "{o}", "--factor", "-1"], 2, "--factor must be a positive number"),
     (["edit", "speed", "{w}", "-o", "{o}"], 2, "--factor is required"),
+    (["edit", "speed", "{w}", "2", "-o", "{o}", "--fps", "fast"], 2,
+     "--fps must be a frame rate in frames per second, or same, not 'fast'"),
     (["edit", "resample", "{w}", "-o", "{o}", "--fps", "0"], 2, "--fps must be a positive frame rate"),
     (["edit", "filter", "{w}", "-o", "{o}", "--cutoff", "31"], 2,
      "--cutoff must be a frequency in Hz between 0 and 30 (the Nyquist frequency, half of 60 fps)"),
@@ -242,3 +244,23 @@ def test_speed_and_resample_take_their_value_positionally(tmp_path):
     assert a.read_bytes() == b.read_bytes() and read_bvh(a).fps == 60
     assert main(["edit", "speed", str(src), "0.5", "-o", str(tmp_path / "c.bvh")]) == 0
     assert main(["edit", "speed", str(src), "0.5", "--factor", "2", "-o", str(tmp_path / "d.bvh")]) == 2
+
+
+def test_speed_keeps_the_frames_or_samples_at_a_given_rate(tmp_path):
+    from cli.main import main
+    from mocap.io.bvh import read_bvh
+
+    src = read_bvh(SAMPLE)
+    outs = {k: tmp_path / f"{k}.bvh" for k in ("fast", "back", "same", "at24")}
+    assert main(["edit", "speed", str(SAMPLE), "2", "-o", str(outs["fast"])]) == 0
+    assert main(["edit", "speed", str(outs["fast"]), "0.5", "-o", str(outs["back"])]) == 0
+    assert main(["edit", "speed", str(SAMPLE), "2", "--fps", "same", "-o", str(outs["same"])]) == 0
+    assert main(["edit", "speed", str(SAMPLE), "2", "--fps", "24", "-o", str(outs["at24"])]) == 0
+    fast = read_bvh(outs["fast"])
+    assert fast.n_frames == src.n_frames and fast.fps == pytest.approx(2 * src.fps, rel=1e-6)
+    back = read_bvh(outs["back"])  # the frames are the file's own (written with 6 decimals, the sample 4)
+    assert back.frame_time == pytest.approx(src.frame_time, rel=1e-6)
+    assert np.abs(back.rotations - src.rotations).max() < 1e-9
+    same = read_bvh(outs["same"])
+    assert same.fps == pytest.approx(src.fps) and same.n_frames == (src.n_frames - 1) // 2 + 1
+    assert read_bvh(outs["at24"]).fps == pytest.approx(24, rel=1e-5)

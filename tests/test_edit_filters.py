@@ -302,7 +302,7 @@ def test_fused_lowpass_resampling_is_filter_then_sample():
         got = sample_lowpassed(m, src, m.frame_time, fn, window)
         assert np.abs(got.rotations - ref.rotations).max() <= 1e-15
         assert np.abs(got.positions - ref.positions).max() <= 1e-15
-    assert speed(m, 1.5).n_frames == 2000 and resample(m, 100).n_frames == 2500
+    assert speed(m, 1.5, fps="same").n_frames == 2000 and resample(m, 100).n_frames == 2500
 
 
 # ------------------------------------------------------------------------------------ compiled kernels
@@ -330,9 +330,9 @@ _COMPILED_CASES = {
     "median 5": lambda m: median(m, 5),
     "median 3": lambda m: median(m, 3, 2.0),
     "median plain": lambda m: median(m, 5, 0.0),
-    "speed 1.5": lambda m: speed(m, 1.5),
-    "speed 0.5": lambda m: speed(m, 0.5),
-    "speed 0.5 slerp": lambda m: speed(m, 0.5, "slerp"),
+    "speed 1.5": lambda m: speed(m, 1.5, fps="same"),
+    "speed 0.5": lambda m: speed(m, 0.5, fps="same"),
+    "speed 0.5 slerp": lambda m: speed(m, 0.5, "slerp", fps="same"),
     "resample 60 to 40": lambda m: resample(m, 40),
     "resample 60 to 40 no low-pass": lambda m: resample(m, 40, lowpass=False),
 }

@@ -23,14 +23,27 @@ def _common(a, b):
 
 
 @SETTINGS
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 300), factor=st.floats(0.1, 10.0))
+def test_speed_keeps_every_frame_and_round_trips_exactly(seed, n, factor):
+    m = random_motion(seed, n)
+    fast = speed(m, factor)
+    assert fast.n_frames == n and fast.fps == pytest.approx(m.fps * factor, rel=1e-12)
+    assert np.array_equal(fast.rotations, m.rotations) and np.array_equal(fast.positions, m.positions)
+    back = speed(fast, 1.0 / factor)
+    assert back.frame_time == pytest.approx(m.frame_time, rel=1e-12)
+    assert np.array_equal(back.rotations, m.rotations)
+    assert speed(speed(m, 2), 0.5).frame_time == m.frame_time  # powers of two: bit for bit
+
+
+@SETTINGS
 @given(seed=st.integers(0, 10_000), n=st.integers(60, 300), fps=st.sampled_from([30.0, 60.0, 120.0]),
        method=st.sampled_from(["cubic", "slerp"]))
-def test_speed_2_then_half_returns_the_motion(seed, n, fps, method):
-    # content well below the halved rate's Nyquist frequency (fps / 4); slerp (piecewise geodesic) is
-    # second-order accurate only, so it gets slower content
+def test_speed_2_then_half_at_the_same_rate_returns_a_smooth_motion(seed, n, fps, method):
+    # --fps same: one sample in two is kept, so content must be well below the halved rate's Nyquist
+    # frequency (fps / 4); slerp (piecewise geodesic) is second-order accurate only: slower content
     m = random_motion(seed, n, fps=fps, max_hz=fps / (30 if method == "cubic" else 45))
-    back = speed(speed(m, 2, method), 0.5, method)
-    assert back.n_frames in (n, n - 1)
+    back = speed(speed(m, 2, method, fps="same"), 0.5, method, fps="same")
+    assert back.n_frames in (n, n - 1) and back.frame_time == m.frame_time
     deg, _ = _common(back, m)
     assert deg < 0.5
 
@@ -46,26 +59,69 @@ def test_resample_up_then_down_returns_the_motion(seed, n, fps, up, method):
     assert back.frame_time == 1 / fps
 
 
+@SETTINGS
+@given(seed=st.integers(0, 10_000), n=st.integers(40, 300), fps=st.sampled_from([24.0, 30.0, 60.0]),
+       up=st.sampled_from([2, 3, 4, 8]), method=st.sampled_from(["cubic", "slerp"]))
+def test_resample_up_by_a_whole_factor_and_down_gives_the_frames_back(seed, n, fps, up, method):
+    # content right up to the Nyquist frequency: the way down finds the up-sampled take to be the
+    # interpolant of its samples at the lower rate and skips the low-pass, which would remove that content
+    m = random_motion(seed, n, fps=fps, max_hz=fps / 2.2)
+    back = resample(resample(m, up * fps, method), fps, method)
+    deg, dist = _common(back, m)
+    assert deg < 1e-6 and dist < 1e-9
+    back = speed(speed(m, 1 / up, method, fps="same"), up, method, fps="same")
+    assert _common(back, m)[0] < 1e-6
+
+
 def test_round_trips_on_real_takes():
     for name, m in real_takes():
-        # Without the anti-alias filter, up then down gives back the frames (interpolation passes through
-        # them); with it, the takes' content right at their Nyquist frequency is filtered: bounded, reported.
-        deg, _ = _common(resample(resample(m, 120, lowpass=False), m.fps, lowpass=False), m)
-        assert deg < 1e-4, name  # 30.00003 fps: the way back reads between the 120 Hz frames
-        deg, _ = _common(resample(resample(m, 120), m.fps), m)
-        assert deg < 3.0, name
-        deg, _ = _common(speed(speed(m, 0.5), 2, lowpass=False), m)
+        back = speed(speed(m, 2), 0.5)
+        assert np.array_equal(back.rotations, m.rotations) and back.frame_time == m.frame_time, name
+        for up in (60, 120, 240):
+            # the takes hold content up to their Nyquist frequency (15 Hz): the low-pass is skipped on the
+            # way down, since the samples hold all the up-sampled take has (30.00003 fps: the way back
+            # reads a little between the frames)
+            deg, dist = _common(resample(resample(m, up), m.fps), m)
+            assert deg < 1e-4 and dist < 1e-7, (name, up)
+            deg, _ = _common(resample(resample(m, up, lowpass=False), m.fps, lowpass=False), m)
+            assert deg < 1e-4, name
+        deg, _ = _common(speed(speed(m, 0.5, fps="same"), 2, fps="same"), m)
         assert deg < 1e-6, name
+
+
+def test_the_low_pass_is_kept_where_the_samples_miss_content():
+    from mocap.edit.timing import _plain_if_faithful
+
+    for name, m in real_takes():  # 30 to 15 fps: everything above 7.5 Hz must go
+        assert _plain_if_faithful(m, 2.0, (m.n_frames + 1) // 2, 2 * m.frame_time, "cubic") is None, name
+    # a 120 Hz take with a 40 Hz tremor, taken to 30 fps: the tremor would alias to 10 Hz; it is removed.
+    # Longer than the check's first chunk, and the tremor only after it: the whole take is checked.
+    m = random_motion(11, 6000, fps=120, max_hz=1.0)
+    t = np.arange(m.n_frames) / m.fps
+    pos = m.positions.copy()
+    pos[:, 0, 0] += np.where(t > 40, 0.01 * np.sin(2 * np.pi * 40 * t), 0.0)
+    m = m.replace(positions=pos)
+    assert _plain_if_faithful(m, 4.0, 1500, 1 / 30, "cubic") is None
+    low = resample(m, 30)
+    plain = resample(m, 30, lowpass=False)
+    ref = resample(m.replace(positions=m.positions.copy()), 30)
+    wobble = np.abs(plain.positions[1300:1450, 0, 0] - low.positions[1300:1450, 0, 0]).max()
+    assert wobble > 5e-3  # without the low-pass the tremor aliases (0.01 amplitude)
+    assert np.array_equal(low.positions, ref.positions)
 
 
 def test_speed_and_resample_frame_counts_and_rates():
     m = random_motion(1, 121, fps=60)
-    assert speed(m, 2).n_frames == 61 and speed(m, 0.5).n_frames == 241
-    assert speed(m, 3).frame_time == m.frame_time
+    assert speed(m, 2).n_frames == 121 and speed(m, 2).fps == pytest.approx(120)
+    assert speed(m, 2, fps="same").n_frames == 61 and speed(m, 0.5, fps="same").n_frames == 241
+    assert speed(m, 3, fps="same").frame_time == m.frame_time
+    at = speed(m, 2, fps=30)  # twice as fast, sampled at 30 fps: one frame in four
+    assert at.n_frames == 31 and at.fps == pytest.approx(30)
+    assert max_angle_deg(at.rotations, speed(m, 2, fps="same").rotations[::2]) < 1.0
     r = resample(m, 24)
     assert r.n_frames == 49 and r.fps == pytest.approx(24)
     assert r.duration == pytest.approx(m.duration)
-    same = speed(m, 1)
+    same = speed(m, 1, fps="same")
     assert max_angle_deg(same.rotations, m.rotations) < 1e-6
 
 
@@ -108,6 +164,8 @@ def test_interpolation_passes_through_frames_and_matches_slerp():
     (lambda m: speed(m, -2), "--factor must be a positive number"),
     (lambda m: resample(m, 0), "--fps must be a positive frame rate"),
     (lambda m: speed(m, 2, "linear"), "--method must be one of cubic, slerp"),
+    (lambda m: speed(m, 2, fps=0), "--fps must be a positive frame rate in frames per second, or same"),
+    (lambda m: speed(m, 2, fps="fast"), "--fps must be a positive frame rate in frames per second, or same"),
     (lambda m: timewarp(m, [(50, 40), (60, 30)]), "source and target times must both increase"),
     (lambda m: timewarp(m, [(500, 40)]), "the source time must be a frame in 0..99"),
     (lambda m: timewarp(m, []), "--key is needed"),

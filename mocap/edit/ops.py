@@ -231,7 +231,14 @@ def _loop(m, v):
 def _speed(m, v):
     from mocap.edit.timing import speed
 
-    return speed(m, v.number("factor"), v.choice("method"), lowpass=not v.flag("no_lowpass"))
+    fps = v.get("fps")
+    if fps is not None and not (isinstance(fps, str) and fps.strip().lower() == "same"):
+        try:
+            fps = v.number("fps")
+        except UsageError:
+            raise UsageError(f"--fps must be a frame rate in frames per second, or same, not {fps!r}") \
+                from None
+    return speed(m, v.number("factor"), v.choice("method"), lowpass=not v.flag("no_lowpass"), fps=fps)
 
 
 def _resample(m, v):
@@ -423,8 +430,10 @@ OPS: dict[str, Op] = {op.name: op for op in [
         Option("blend", "time", "frames (or seconds) of cross-fade (default 0.5 s, at most (frames - 1) "
                "/ 2)"),
     ), _loop),
-    Op("speed", "play faster or slower at the same frame rate", (
+    Op("speed", "play faster or slower: every frame kept, the frame rate times the factor (or --fps)", (
         Option("factor", "float", "2 plays twice as fast, 0.5 half as fast (> 0)", required=True),
+        Option("fps", "text", "sample the result at this frame rate instead (same: the input's; low-passed "
+               "where that reads the input faster than its rate)", metavar="RATE|same"),
         _METHOD, _NO_LOWPASS,
     ), _speed),
     Op("resample", "change the frame rate (same duration)", (

@@ -1,12 +1,13 @@
 """Warping a motion in time: speed, resample, timewarp, reverse.
 
-The output is the input sampled at new (fractional) source frames (``mocap.edit.interpolate``: rotations by
-slerp or a cubic, positions by a cubic). Where that reads the input faster than its own rate (``speed``
-above 1, ``resample`` to a lower rate) the input is first low-passed below the output's Nyquist frequency
-(a zero-phase Butterworth of order 8 at 0.9 times the output's Nyquist frequency, on the rotations as
-``mocap.edit.filters.butterworth`` does it) so fast detail does not alias into slow wobble;
-``lowpass=False`` skips it (then resampling up and back down returns the frames exactly).
-"""
+``speed`` by default keeps every frame and changes the frame rate (exact). Otherwise the output is the input
+sampled at new (fractional) source frames (``mocap.edit.interpolate``: rotations by slerp or a cubic,
+positions by a cubic). Where that reads the input faster than its own rate (``resample`` to a lower rate,
+``speed`` above 1 at a given rate) the input is first low-passed below the output's Nyquist frequency (a
+zero-phase Butterworth of order 8 at 0.9 times the output's Nyquist frequency, on the rotations as
+``mocap.edit.filters.butterworth`` does it) so fast detail does not alias into slow wobble, unless the plain
+samples already hold everything the input has (it is their interpolant, as after resampling up from that
+rate: then the frames come back exactly); ``lowpass=False`` skips it."""
 
 from __future__ import annotations
 
@@ -34,13 +35,71 @@ def _antialias_cutoff(motion: Motion, step: float, lowpass: bool) -> float | Non
     return check_cutoff(ANTIALIAS * motion.fps / (2.0 * step), motion.fps)
 
 
-def _sample(motion: Motion, src: np.ndarray, frame_time: float, method: str, step: float,
-            lowpass: bool) -> Motion:
-    """The motion, low-passed where ``step`` calls for it, sampled at source frames ``src``. For the cubic
-    the low-pass and the spline are fused (``sample_lowpassed``): the same result, two transposes fewer."""
+_CHECK_ANGLE = 0.01  # degrees: how closely the output's interpolant must reproduce the input's rotations
+_CHECK_DIST = 1e-5  # and positions (units; relative to the take's largest coordinate where that is above 1)
+_CHECK_END = 12  # output frames at the end not checked: the samples' spline has its own end conditions
+_CHUNK = 4096  # output frames sampled and checked at a time (a take that needs the low-pass stops early)
+_MARGIN = 48  # frames around a chunk: the splines' end effects there decay as 0.268^k (1e-27 at 48)
+
+
+def _frames(motion: Motion, a: int, b: int) -> Motion:
+    return motion.replace(rotations=motion.rotations[a:b], positions=motion.positions[a:b])
+
+
+def _plain_if_faithful(motion: Motion, step: float, n: int, frame_time: float, method: str) -> Motion | None:
+    """The motion sampled every ``step`` source frames (``n`` frames) without a low-pass, where those samples
+    hold everything the input has: interpolating them (``method``) back at the input's frames gives the
+    input within ``_CHECK_ANGLE`` degrees and ``_CHECK_DIST``, as after resampling up from that rate. Then
+    the anti-alias low-pass could only lose detail (the content above the output's Nyquist frequency is
+    the images of content below it, which the samples already hold). None otherwise.
+
+    Chunk by chunk of output frames (with margins, so the result is the whole take's sampling up to
+    rounding), stopping at the first chunk that fails: a take that needs the low-pass pays for one chunk.
+    The last ``_CHECK_END`` output frames' span is not checked: the samples' spline ends there with its own
+    end conditions, not the input's (their effect decays as 0.268^k: from 0.3 degrees at a fast 30 fps
+    take's end to 4e-8 after 12 frames)."""
+    f = motion.n_frames
+    last = int(math.floor((n - 1 - _CHECK_END) * step + 1e-9))  # the last input frame checked
+    if last < 1:
+        return None
+    tol_dot = math.cos(math.radians(_CHECK_ANGLE) / 2.0)  # |q . p| of unit quaternions within the angle
+    tol_pos = _CHECK_DIST * max(1.0, float(np.abs(motion.positions).max(initial=0.0)))
+    rots, poss = [], []
+    for a in range(0, n, _CHUNK):
+        b = min(n, a + _CHUNK)
+        pa, pb = max(0, a - _MARGIN), min(n, b + _MARGIN)  # output frames sampled (the chunk and margins)
+        lo = max(0, int(math.floor(pa * step)) - _MARGIN)
+        hi = min(f, int(math.ceil((pb - 1) * step)) + 1 + _MARGIN)
+        plain = sample(_frames(motion, lo, hi), np.arange(pa, pb) * step - lo, frame_time, method)
+        rots.append(plain.rotations[a - pa:b - pa])
+        poss.append(plain.positions[a - pa:b - pa])
+        i0 = int(math.ceil(a * step - 1e-9))  # input frames that play within this chunk's span
+        i1 = last if b == n else min(last, int(math.ceil(b * step - 1e-9)) - 1)
+        if i1 < i0:
+            continue
+        back = sample(plain, np.arange(i0, i1 + 1) / step - pa, motion.frame_time, method)
+        dots = np.abs(np.einsum("fjk,fjk->fj", back.rotations, motion.rotations[i0:i1 + 1]))
+        if float(dots.min(initial=1.0)) < tol_dot:
+            return None
+        if float(np.abs(back.positions - motion.positions[i0:i1 + 1]).max(initial=0.0)) > tol_pos:
+            return None
+    return motion.replace(rotations=np.concatenate(rots), positions=np.concatenate(poss),
+                          frame_time=frame_time)
+
+
+def _sample_uniform(motion: Motion, step: float, n: int, frame_time: float, method: str,
+                    lowpass: bool) -> Motion:
+    """``n`` output frames, one every ``step`` source frames: low-passed where ``step`` reads the input
+    faster than its rate (unless the plain samples already hold all of it, ``_plain_if_faithful``). For the
+    cubic the low-pass and the spline are fused (``sample_lowpassed``): the same result, two transposes
+    fewer."""
+    src = np.arange(n) * step
     cutoff = _antialias_cutoff(motion, step, lowpass)
     if cutoff is None:
         return sample(motion, src, frame_time, method)
+    plain = _plain_if_faithful(motion, step, n, frame_time, method)
+    if plain is not None:
+        return plain
     if method == "cubic":
         fn, mean_window = butterworth_rows(motion.fps, cutoff, ANTIALIAS_ORDER)
         return sample_lowpassed(motion, src, frame_time, fn, mean_window)
@@ -52,13 +111,26 @@ def _count(span: float) -> int:
     return int(math.floor(span + 1e-6)) + 1
 
 
-def speed(motion: Motion, factor: float, method: str = "cubic", lowpass: bool = True) -> Motion:
-    """Played ``factor`` times as fast at the same frame rate (2: half the duration; 0.5: twice)."""
+def speed(motion: Motion, factor: float, method: str = "cubic", lowpass: bool = True, *,
+          fps: float | str | None = None) -> Motion:
+    """Played ``factor`` times as fast (2: half the duration; 0.5: twice).
+
+    By default every frame is kept and the frame rate multiplied by ``factor`` (exact and lossless:
+    ``speed 2`` then ``speed 0.5`` gives the take back bit for bit). With ``fps`` (a rate, or ``"same"`` for
+    the input's) the sped-up motion is sampled at that rate instead, as ``resample`` does it: low-passed
+    where that reads the input faster than its own rate."""
     factor = check_positive(factor, "--factor", "a positive number (2 plays twice as fast, 0.5 half as fast)")
     check_method(method)
-    n = _count((motion.n_frames - 1) / factor)
-    src = np.arange(n) * factor
-    return _sample(motion, src, motion.frame_time, method, factor, lowpass)
+    if fps is None:
+        return motion.replace(rotations=motion.rotations.copy(), positions=motion.positions.copy(),
+                              frame_time=motion.frame_time / factor)
+    if isinstance(fps, str) and fps.strip().lower() == "same":  # exactly the input's frame time
+        step, frame_time = factor, motion.frame_time
+    else:
+        out_fps = check_positive(fps, "--fps", "a positive frame rate in frames per second, or same")
+        step, frame_time = factor * motion.fps / out_fps, 1.0 / out_fps  # source frames per output frame
+    n = _count((motion.n_frames - 1) / step)
+    return _sample_uniform(motion, step, n, frame_time, method, lowpass)
 
 
 def resample(motion: Motion, fps: float, method: str = "cubic", lowpass: bool = True) -> Motion:
@@ -67,7 +139,7 @@ def resample(motion: Motion, fps: float, method: str = "cubic", lowpass: bool = 
     check_method(method)
     step = (1.0 / fps) / motion.frame_time  # source frames per output frame
     n = _count((motion.n_frames - 1) / step)
-    return _sample(motion, np.arange(n) * step, 1.0 / fps, method, step, lowpass)
+    return _sample_uniform(motion, step, n, 1.0 / fps, method, lowpass)
 
 
 def timewarp(motion: Motion, keys, method: str = "cubic") -> Motion:
