@@ -47,9 +47,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_WARNINGS = {"debug": False, "shown": None}
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    from mocap.errors import MocapWarning
+
+    if issubclass(category, MocapWarning) and not _WARNINGS["debug"]:
+        print(f"warning: {message}", file=sys.stderr)
+    else:
+        _WARNINGS["shown"](message, category, filename, lineno, file, line)
+
+
+def _one_line_warnings(debug: bool) -> None:
+    """The library's warnings (``MocapWarning``) as one ``warning:`` line each on stderr (with ``--debug``,
+    as Python shows them: where they were raised); other warnings as Python shows them."""
+    import warnings
+
+    from mocap.errors import MocapWarning
+
+    _WARNINGS["debug"] = debug
+    warnings.simplefilter("always", MocapWarning)  # every seam of a batch, not once per code location
+    if warnings.showwarning is not _show_warning:
+        _WARNINGS["shown"] = warnings.showwarning
+        warnings.showwarning = _show_warning
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
+    _one_line_warnings(debug)
     try:
         parser = build_parser()
         args = parser.parse_args(argv)

@@ -18,5 +18,10 @@ class FormatError(MocapError, ValueError):
         super().__init__(f"{where}: {message}")
 
 
+class MocapWarning(UserWarning):
+    """Something the user should know about a result that is still written (the command line prints it as
+    one ``warning:`` line on stderr)."""
+
+
 class UsageError(MocapError):
     """A bad command-line request (exit code 2)."""

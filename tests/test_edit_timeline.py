@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import warnings
+from unittest import mock
+
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_edit_support import humanoid, max_angle_deg, random_motion, real_takes
 
+import mocap.edit.timeline as timeline
 from mocap.edit import concat, copy, cut, loop, paste
-from mocap.edit.blend import joint_speeds
+from mocap.edit.blend import crossfade, ease_weights, joint_speeds, seam_weights
 from mocap.edit.rigid import ground_pose, reference_joint
-from mocap.errors import MocapError, UsageError
+from mocap.errors import MocapError, MocapWarning, UsageError
+from mocap.kinematics import forward_kinematics
 from mocap.motion import Motion
 
 SETTINGS = settings(max_examples=25, deadline=None)
@@ -19,6 +24,33 @@ SETTINGS = settings(max_examples=25, deadline=None)
 
 def _speeds(m: Motion) -> np.ndarray:
     return joint_speeds(m.skeleton, m.rotations, m.positions, m.frame_time)
+
+
+def _seam_spy():
+    """Patch that records the calls of concat / loop to seam_weights (the windows they cross-fade)."""
+    return mock.patch.object(timeline, "seam_weights", wraps=seam_weights)
+
+
+def _fade_bounds(call) -> tuple[float, float, float, float]:
+    """For one seam_weights call (its window): (the limit it was given, the peak joint speed of the plain
+    smoothstep fade, the smallest peak of any fade whose weights lie on the grid 0, 1/23, ..., 1 (brute force
+    over all monotone paths: an achievable peak; seam_weights' search starts from this grid, so where this
+    is above the limit its peak is no higher), a lower bound on the peak of any fade (some joint goes from
+    clip a's pose at the window's first frame to clip b's at its last in N frame steps))."""
+    sk, ra, pa, rb, pb, ft, limit = call.args
+    n = ra.shape[0] - 1
+    rot, pos = crossfade(ra, pa, rb, pb, ease_weights(n))
+    smooth = float(joint_speeds(sk, rot, pos, ft).max())
+    grid = np.linspace(0.0, 1.0, 24)
+    wp = np.stack([forward_kinematics(sk, *crossfade(ra, pa, rb, pb, np.full(n + 1, g)))[1] for g in grid], 1)
+    best = np.where(grid == 0.0, 0.0, np.inf)  # (G,) smallest peak so far of a path ending at each weight
+    later = grid[None, :] >= grid[:, None]  # from weight i to weight k
+    for t in range(n):
+        step = np.linalg.norm(wp[t + 1][None] - wp[t][:, None], axis=-1).max(-1) / ft  # (G from, G to)
+        best = np.where(later, np.maximum(best[:, None], step), np.inf).min(axis=0)
+    ends = forward_kinematics(sk, np.stack([ra[0], rb[-1]]), np.stack([pa[0], pb[-1]]))[1]
+    lower = float(np.linalg.norm(ends[1] - ends[0], axis=-1).max()) / (n * ft)
+    return float(limit), smooth, float(best[-1]), lower
 
 
 @SETTINGS
@@ -80,15 +112,22 @@ def test_concat_without_alignment_keeps_the_clip_in_place():
 
 @SETTINGS
 @given(seed=st.integers(0, 10_000), k=st.integers(50, 100), gap=st.integers(0, 60), blend=st.integers(24, 48))
+# no fade of these 26 frames can stay under the clips' speed: every one peaks at 1.0002 x it or more (a grid
+# search with a bound on what rounding the weights to the grid changes). seam_weights: 1.017 x (it was 1.09 x)
+@example(seed=6890, k=71, gap=52, blend=26)
 def test_blended_seam_is_no_faster_than_the_clips(seed, k, gap, blend):
     # blends of 0.4 to 0.8 s between two parts of a take (shorter fades between distant poses cannot
-    # both finish in time and stay under the clips' speed)
+    # both finish in time and stay under the clips' speed; even these, rarely: 7 in a scan of 15,000
+    # draws, 6 of them shown to be, where the seam may be no faster than the best fade on a grid)
     m = random_motion(seed, 260, max_hz=1.5)
     a, b = cut(m, 0, k), cut(m, k + gap)
-    out = concat(a, b, blend=blend)
+    with _seam_spy() as spy:
+        out = concat(a, b, blend=blend)
     limit = max(_speeds(a).max(), _speeds(b).max())
     window = _speeds(out)[a.n_frames - 2 - blend:a.n_frames]
-    assert window.max() <= limit * (1 + 1e-9)
+    given, smooth, reachable, _ = _fade_bounds(spy.call_args)
+    assert given <= limit
+    assert window.max() <= max(limit, min(smooth, reachable)) * (1 + 1e-9)
 
 
 def test_blended_seams_of_real_takes_are_no_faster_than_the_clips():
@@ -110,15 +149,22 @@ def test_blended_seams_of_real_takes_are_no_faster_than_the_clips():
 def test_loop_is_cyclic(seed, n, data):
     m = random_motion(seed, n)
     blend = data.draw(st.integers(24, (n - 1) // 2))  # fades of 0.4 s or more
-    out = loop(m, blend)
+    with _seam_spy() as spy:
+        out = loop(m, blend)
     assert out.n_frames == n - blend
     # the last frame is the first frame's pose (joints below the root), the take moved by one cycle
     assert max_angle_deg(out.rotations[-1, 1:], out.rotations[0, 1:]) < 1e-9
     assert np.allclose(out.positions[-1, 0, 2], out.positions[0, 0, 2], atol=1e-12)
-    # played back to back there is no pop: even from a clip that is not cyclic at all
+    # played back to back there is no pop: even from a clip that is not cyclic at all. Its end and start
+    # can be too far apart to fade in `blend` frames under the clip's speed (typically not: p99 1.09 x in a
+    # scan); then the fade is no faster than the plain smoothstep fade, nor than the best fade on a grid.
     twice = concat(out, out)
     assert twice.n_frames == 2 * out.n_frames - 1
-    assert _speeds(twice).max() <= _speeds(m).max() * 1.5  # typically <= 1 (p99 1.09 in a scan)
+    limit, peak = _speeds(m).max(), _speeds(twice).max()
+    given, smooth, reachable, lower = _fade_bounds(spy.call_args)
+    assert given <= limit
+    assert peak <= max(limit, min(smooth, reachable)) * (1 + 1e-9)
+    assert peak >= lower * (1 - 1e-9)
 
 
 @SETTINGS
@@ -186,18 +232,42 @@ def test_mismatched_skeletons_and_rates_are_clear_errors():
     assert other.n_frames == 50
 
 
-# Known, open (issue 7): two examples hypothesis found where seam_weights' rounds converge too slowly. The
-# code before the numba kernels gives the same values, so they are not from them. Strict: a fix must remove
-# the marker.
-@pytest.mark.xfail(strict=True, reason="seam_weights converges too slowly here: 1.4e-3 over the clips' speed "
-                                       "after 12 rounds (1.16e-3 after 100)")
-def test_known_slow_seam_convergence():
-    test_blended_seam_is_no_faster_than_the_clips.hypothesis.inner_test(seed=295, k=55, gap=4, blend=39)
+# Issue 7: two examples hypothesis found. Here, in frames 18 to 20 of the window, the blended pose itself
+# moves faster than both clips at a constant weight (up to 1.015 x the limit at weights near 0.3: slerp and
+# forward kinematics are not linear in the weight), yet the limit is feasible (the fade can be ahead of
+# those frames: the best fade peaks at 0.88 x the limit). seam_weights' linearised rounds settled 1.4e-3
+# above the limit (1.16e-3 after 100 rounds); its exact search finds weights under it.
+def test_seam_where_the_blended_pose_outruns_both_clips():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MocapWarning)  # the limit is met: no warning
+        test_blended_seam_is_no_faster_than_the_clips.hypothesis.inner_test(seed=295, k=55, gap=4, blend=39)
 
 
-@pytest.mark.xfail(strict=True, reason="a loop of a clip that is not cyclic peaks at 1.5016 x the clip's "
-                                       "fastest joint against the test's heuristic 1.5")
-def test_known_loop_peak_of_a_non_cyclic_clip():
+def test_a_seam_over_the_limit_is_a_one_line_warning_on_the_command_line(tmp_path, capsys):
+    from cli.main import main
+    from mocap.io.bvh import write_bvh
+
+    src = tmp_path / "clip.bvh"
+    write_bvh(random_motion(104, 87), src)
+    assert main(["edit", "loop", str(src), "--blend", "24", "-o", str(tmp_path / "out.bvh")]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("wrote ")]
+    assert len(err) == 1 and err[0].startswith("warning: the loop's seam (output frames 0..24): a cross-fade")
+    assert main(["edit", "loop", str(src), "--blend", "40", "-o", str(tmp_path / "out40.bvh")]) == 0
+    assert "warning" not in capsys.readouterr().err  # 40 frames are enough for these poses
+
+
+# A loop of a clip that is not cyclic: its end and start are up to 0.74 m apart (a joint) and a fade of 24
+# frames cannot stay under the clip's speed (any fade peaks at 1.16 x it or more: `lower`). The rounds gave
+# 1.5016 x (the plain smoothstep fade 1.91 x, the best fade on the test's grid 1.58 x); the exact search
+# 1.268 x (the best found with much finer grids: 1.267 x).
+def test_loop_of_a_non_cyclic_clip_peaks_no_higher_than_it_must():
     m = random_motion(104, 87)
-    out = loop(m, 24)
-    assert _speeds(concat(out, out)).max() <= _speeds(m).max() * 1.5
+    message = (r"the loop's seam \(output frames 0\.\.24\): a cross-fade of 24 frames cannot keep every "
+               r"joint under .* it peaks at 1\.2\d\d times that speed \(a longer --blend lowers it\)")
+    with _seam_spy() as spy, pytest.warns(MocapWarning, match=message):
+        out = loop(m, 24)
+    limit, peak = _speeds(m).max(), _speeds(concat(out, out)).max()
+    given, smooth, reachable, lower = _fade_bounds(spy.call_args)
+    assert given == limit and lower > 1.16 * limit  # infeasible
+    assert lower * (1 - 1e-9) <= peak <= min(smooth, reachable) * (1 + 1e-9)
+    assert peak <= 1.27 * limit

@@ -16,7 +16,7 @@ from mocap.edit.blend import crossfade, ease_weights, joint_speeds, seam_weights
 from mocap.edit.compat import in_skeleton_of
 from mocap.edit.rigid import apply_rigid, ground_alignment, is_identity, reference_joint, rigid_columns
 from mocap.edit.times import check_frame, check_range
-from mocap.errors import UsageError
+from mocap.errors import MocapWarning, UsageError
 from mocap.motion import Motion
 
 __all__ = ["cut", "concat", "paste", "copy", "loop"]
@@ -61,7 +61,8 @@ def _join(a: Motion, b: Motion, blend: int, align: bool, what: str) -> Motion:
         wb_pos[:, slots] = pos_cols[:n + 1]
     wa = (a.rotations[k:], a.positions[k:])
     rot_w, pos_w = crossfade(*wa, wb_rot, wb_pos,
-                             _weights(a, wa, (wb_rot, wb_pos), [(a, slice(-1, None)), (b, slice(0, 1))], n))
+                             _weights(a, wa, (wb_rot, wb_pos), [(a, slice(-1, None)), (b, slice(0, 1))], n,
+                                      f"the seam into {what} (output frames {k}..{k + n})"))
     rot = np.concatenate([a.rotations[:k], rot_w, b.rotations[n + 1:]])
     pos = np.concatenate([a.positions[:k], pos_w, b.positions[n + 1:]])
     if moved is not None:
@@ -77,10 +78,11 @@ def _max_speed(motion: Motion, sl: slice) -> float:
     return float(joint_speeds(motion.skeleton, r, motion.positions[sl], motion.frame_time).max())
 
 
-def _weights(a: Motion, wa, wb, sides, n: int) -> np.ndarray:
+def _weights(a: Motion, wa, wb, sides, n: int, what: str) -> np.ndarray:
     """Cross-fade weights for windows ``wa``, ``wb`` (rotations, positions) of n + 1 frames, limited to the
     larger of the clips' joint speeds: first those near the seam (``sides``: (motion, slice of the side of
-    the seam; -1 for the end)), then, if the fade cannot stay under that, the whole clips'."""
+    the seam; -1 for the end)), then, if the fade cannot stay under that, the whole clips'. Where it cannot
+    stay under even that, the smallest peak found, and a ``MocapWarning`` naming the seam (``what``)."""
     if n < 2:
         return ease_weights(n)
     margin = max(4 * (n + 1), int(round(2.0 / a.frame_time)))
@@ -89,7 +91,14 @@ def _weights(a: Motion, wa, wb, sides, n: int) -> np.ndarray:
     w, peak = seam_weights(a.skeleton, *wa, *wb, a.frame_time, limit)
     if peak > limit and any(m.n_frames > margin for m, _ in sides):
         limit = max(_max_speed(m, slice(None)) for m, _ in sides)
-        w, _ = seam_weights(a.skeleton, *wa, *wb, a.frame_time, limit)
+        w, peak = seam_weights(a.skeleton, *wa, *wb, a.frame_time, limit)
+    if peak > limit * (1.0 + 1e-9):
+        import warnings
+
+        warnings.warn(MocapWarning(
+            f"{what}: a cross-fade of {n} frames cannot keep every joint under the clips' fastest speed "
+            f"({limit:.3g} units/s): its poses are too far apart for that; it peaks at {peak / limit:.3f} "
+            f"times that speed (a longer --blend lowers it)"), stacklevel=2)
     return w
 
 
@@ -150,7 +159,8 @@ def loop(motion: Motion, blend: int | None = None) -> Motion:
     wa = (tail.rotations, tail.positions)
     wb = (motion.rotations[:n + 1], motion.positions[:n + 1])
     rot_w, pos_w = crossfade(*wa, *wb, _weights(motion, wa, wb, [(motion, slice(-1, None)),
-                                                                 (motion, slice(0, 1))], n))
+                                                                 (motion, slice(0, 1))], n,
+                                                f"the loop's seam (output frames 0..{n})"))
     rot = np.concatenate([rot_w, motion.rotations[n + 1:p + 1]])
     pos = np.concatenate([pos_w, motion.positions[n + 1:p + 1]])
     return motion.replace(rotations=rot, positions=pos)

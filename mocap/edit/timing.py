@@ -36,7 +36,7 @@ def _antialias_cutoff(motion: Motion, step: float, lowpass: bool) -> float | Non
 
 
 _CHECK_ANGLE = 0.01  # degrees: how closely the output's interpolant must reproduce the input's rotations
-_CHECK_DIST = 1e-5  # and positions (units; relative to the take's largest coordinate where that is above 1)
+_CHECK_DIST = 1e-5  # and positions (the skeleton's units: 10 micrometres in metres)
 _CHECK_END = 12  # output frames at the end not checked: the samples' spline has its own end conditions
 _CHUNK = 4096  # output frames sampled and checked at a time (a take that needs the low-pass stops early)
 _MARGIN = 48  # frames around a chunk: the splines' end effects there decay as 0.268^k (1e-27 at 48)
@@ -63,7 +63,6 @@ def _plain_if_faithful(motion: Motion, step: float, n: int, frame_time: float, m
     if last < 1:
         return None
     tol_dot = math.cos(math.radians(_CHECK_ANGLE) / 2.0)  # |q . p| of unit quaternions within the angle
-    tol_pos = _CHECK_DIST * max(1.0, float(np.abs(motion.positions).max(initial=0.0)))
     rots, poss = [], []
     for a in range(0, n, _CHUNK):
         b = min(n, a + _CHUNK)
@@ -81,7 +80,7 @@ def _plain_if_faithful(motion: Motion, step: float, n: int, frame_time: float, m
         dots = np.abs(np.einsum("fjk,fjk->fj", back.rotations, motion.rotations[i0:i1 + 1]))
         if float(dots.min(initial=1.0)) < tol_dot:
             return None
-        if float(np.abs(back.positions - motion.positions[i0:i1 + 1]).max(initial=0.0)) > tol_pos:
+        if float(np.abs(back.positions - motion.positions[i0:i1 + 1]).max(initial=0.0)) > _CHECK_DIST:
             return None
     return motion.replace(rotations=np.concatenate(rots), positions=np.concatenate(poss),
                           frame_time=frame_time)
