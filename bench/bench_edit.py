@@ -14,6 +14,7 @@ import argparse
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from _report import machine, median_time, versions, write_section  # noqa: E402
 from bench_bvh import make_motion  # noqa: E402
 
 from mocap import edit  # noqa: E402
+from mocap.errors import MocapWarning  # noqa: E402
 from mocap.motion import change_units, change_up  # noqa: E402
 from mocap.rotations import quat_from_rotvec  # noqa: E402
 
@@ -60,6 +62,9 @@ def cases(m, fps: float):
          lambda: edit.paste(m, clip, replace=(at(0.4), at(0.6)), blend=blend)),
         ("concat", f"the take after itself ({2 * n:,} frames), blend {blend}",
          lambda: edit.concat(m, m, blend=blend)),
+        ("concat", f"frames 0 to {at(0.5) - 1:,} and from {at(0.7):,} on, blend {blend} (poses too far "
+         "apart: the exact seam search runs)",
+         lambda: edit.concat(edit.cut(m, 0, at(0.5) - 1), edit.cut(m, at(0.7)), blend=blend)),
         ("loop", f"blend {window}", lambda: edit.loop(m, window)),
         ("speed", "factor 2 (default: every frame kept, rate x 2)", lambda: edit.speed(m, 2)),
         ("speed", "factor 1.5, `--fps same` (anti-alias low-pass, cubic)",
@@ -99,6 +104,9 @@ def main() -> None:
     ap.add_argument("--out", help="markdown file to write the table into (default: docs/benchmarks.md, only "
                                   "for the full 100,000-frame run)")
     args = ap.parse_args()
+    # the copy / paste cases' 10-frame fades between distant poses of the short warm-up take cannot stay
+    # under the clips' speed: the library says so (MocapWarning); not what is measured here
+    warnings.filterwarnings("ignore", category=MocapWarning)
     if args.out is None and args.frames == 100_000:
         args.out = str(ROOT / "docs" / "benchmarks.md")
 
@@ -144,8 +152,12 @@ def main() -> None:
         "continuity, a triple box mean, the log map, the row filter on 360 rows (60 rotations as rotation "
         "vectors, 180 position channels), then the exponential map renormalised and scattered straight "
         "back. The Butterworth runs as its gain in the frequency domain (a real FFT and its inverse per "
-        "row, whatever the order, so the order-8 anti-alias filter of `speed` above 1 and `resample` to a "
-        "lower rate costs what order 4 does), and is fused with the resampling spline there. Resampling is "
+        "row, whatever the order, so the order-8 anti-alias filter of `speed --fps same` above 1 and "
+        "`resample` to a lower rate costs what order 4 does), and is fused with the resampling spline there. "
+        "Before it, a check whether the plain samples reproduce the input (interpolated back, chunk by chunk "
+        "of 4,096 output frames): a take that needs the filter fails it on the first chunk (a few ms); one "
+        "up-sampled from the output's rate passes it on all of them and is sampled without the filter (its "
+        "row: the check reads the whole take). `speed` without `--fps` keeps the frames. Resampling is "
         "a compiled tridiagonal solve per chunk of channels and one compiled pass of 4 spline weights per "
         "output frame (quaternions renormalised as written); `slerp` evaluates two sines per output "
         f"rotation. Warm-up (imports, and the numba kernels compiled or loaded from numba's cache) before "

@@ -97,7 +97,7 @@ def _weights(a: Motion, wa, wb, sides, n: int, what: str) -> np.ndarray:
 
         warnings.warn(MocapWarning(
             f"{what}: a cross-fade of {n} frames cannot keep every joint under the clips' fastest speed "
-            f"({limit:.3g} units/s): its poses are too far apart for that; it peaks at {peak / limit:.3f} "
+            f"({limit:.3g} m/s): its poses are too far apart for that; it peaks at {peak / limit:.3f} "
             f"times that speed (a longer --blend lowers it)"), stacklevel=2)
     return w
 
