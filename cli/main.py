@@ -47,43 +47,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-_WARNINGS = {"debug": False, "shown": None}
-
-
-def _show_warning(message, category, filename, lineno, file=None, line=None):
-    from mocap.errors import MocapWarning
-
-    if issubclass(category, MocapWarning) and not _WARNINGS["debug"]:
-        print(f"warning: {message}", file=sys.stderr)
-    else:
-        _WARNINGS["shown"](message, category, filename, lineno, file, line)
-
-
-def _one_line_warnings(debug: bool) -> None:
-    """The library's warnings (``MocapWarning``) as one ``warning:`` line each on stderr (with ``--debug``,
-    as Python shows them: where they were raised); other warnings as Python shows them."""
+def _one_line_warnings(debug: bool):
+    """Context for a command: the library's warnings (``MocapWarning``) shown every time (unless a filter
+    of the user's says otherwise) as one ``warning: ...`` line on stderr (with ``--debug``, as Python shows
+    them: where they were raised). Filters and formatting are restored afterwards."""
+    import contextlib
     import warnings
 
     from mocap.errors import MocapWarning
 
-    _WARNINGS["debug"] = debug
-    warnings.simplefilter("always", MocapWarning)  # every seam of a batch, not once per code location
-    if warnings.showwarning is not _show_warning:
-        _WARNINGS["shown"] = warnings.showwarning
-        warnings.showwarning = _show_warning
+    @contextlib.contextmanager
+    def scope():
+        shown = warnings.formatwarning
+
+        def one_line(message, category, filename, lineno, line=None):
+            if issubclass(category, MocapWarning) and not debug:
+                return f"warning: {message}\n"
+            return shown(message, category, filename, lineno, line)
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", MocapWarning, append=True)  # every seam of a batch
+            warnings.formatwarning = one_line
+            try:
+                yield
+            finally:
+                warnings.formatwarning = shown
+
+    return scope()
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
-    _one_line_warnings(debug)
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return EXIT_USAGE
-        return int(args.run(args) or EXIT_OK)
+        with _one_line_warnings(debug):
+            return int(args.run(args) or EXIT_OK)
     except UsageError as e:
         if debug:
             raise

@@ -243,17 +243,46 @@ def test_seam_where_the_blended_pose_outruns_both_clips():
         test_blended_seam_is_no_faster_than_the_clips.hypothesis.inner_test(seed=295, k=55, gap=4, blend=39)
 
 
-def test_a_seam_over_the_limit_is_a_one_line_warning_on_the_command_line(tmp_path, capsys):
-    from cli.main import main
+def test_a_seam_over_the_limit_is_a_one_line_warning_on_the_command_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
     from mocap.io.bvh import write_bvh
 
     src = tmp_path / "clip.bvh"
     write_bvh(random_motion(104, 87), src)
-    assert main(["edit", "loop", str(src), "--blend", "24", "-o", str(tmp_path / "out.bvh")]) == 0
-    err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("wrote ")]
-    assert len(err) == 1 and err[0].startswith("warning: the loop's seam (output frames 0..24): a cross-fade")
-    assert main(["edit", "loop", str(src), "--blend", "40", "-o", str(tmp_path / "out40.bvh")]) == 0
-    assert "warning" not in capsys.readouterr().err  # 40 frames are enough for these poses
+    root = Path(__file__).resolve().parents[1]
+
+    def run(*args):
+        r = subprocess.run([sys.executable, "-m", "cli.main", *args], capture_output=True, text=True,
+                           cwd=root)
+        return r.returncode, [line for line in r.stderr.splitlines() if not line.startswith("wrote ")]
+
+    code, err = run("edit", "loop", str(src), "--blend", "24", "-o", str(tmp_path / "out.bvh"))
+    assert code == 0 and len(err) == 1, err
+    assert err[0].startswith("warning: the loop's seam (output frames 0..24): a cross-fade of 24 frames")
+    code, err = run("edit", "loop", str(src), "--blend", "40", "-o", str(tmp_path / "out40.bvh"))
+    assert code == 0 and err == []  # 40 frames are enough for these poses
+    # the user's filters come first: -W error makes it fatal (one line, exit 1)
+    r = subprocess.run([sys.executable, "-W", "error::UserWarning", "-m", "cli.main", "edit",
+                        "loop", str(src), "--blend", "24", "-o", str(tmp_path / "out2.bvh")],
+                       capture_output=True, text=True, cwd=root)
+    assert r.returncode == 1 and not (tmp_path / "out2.bvh").exists(), r.stderr
+
+
+def test_held_poses_fade_without_a_limit():
+    def held(m):
+        return m.replace(rotations=np.repeat(m.rotations[:1], 30, 0),
+                         positions=np.repeat(m.positions[:1], 30, 0))
+
+    still_a, still_b = held(random_motion(1, 30)), held(random_motion(2, 30))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MocapWarning)
+        out = concat(still_a, still_b, blend=5)
+        looped = loop(still_a, 5)
+    assert out.n_frames == 54 and looped.n_frames == 25
+
 
 
 # A loop of a clip that is not cyclic: its end and start are up to 0.74 m apart (a joint) and a fade of 24

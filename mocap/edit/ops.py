@@ -232,6 +232,9 @@ def _speed(m, v):
     from mocap.edit.timing import speed
 
     fps = v.get("fps")
+    if fps is None and (v.given("method") or v.flag("no_lowpass")):
+        raise UsageError("--method and --no-lowpass apply only with --fps (without it speed keeps every "
+                         "frame and changes the frame rate: nothing is interpolated)")
     if fps is not None and not (isinstance(fps, str) and fps.strip().lower() == "same"):
         try:
             fps = v.number("fps")

@@ -37,7 +37,8 @@ def _antialias_cutoff(motion: Motion, step: float, lowpass: bool) -> float | Non
 
 _CHECK_ANGLE = 0.01  # degrees: how closely the output's interpolant must reproduce the input's rotations
 _CHECK_DIST = 1e-5  # and positions (the skeleton's units: 10 micrometres in metres)
-_CHECK_END = 12  # output frames at the end not checked: the samples' spline has its own end conditions
+_CHECK_END = 12  # output frames at the end checked coarsely where the output ends before the input does
+_TAIL_ANGLE, _TAIL_DIST = 1.0, 2e-3  # the coarse check (0.42 degrees and 0.59 mm at most on real takes)
 _CHUNK = 4096  # output frames sampled and checked at a time (a take that needs the low-pass stops early)
 _MARGIN = 48  # frames around a chunk: the splines' end effects there decay as 0.268^k (1e-27 at 48)
 
@@ -54,15 +55,21 @@ def _plain_if_faithful(motion: Motion, step: float, n: int, frame_time: float, m
     the images of content below it, which the samples already hold). None otherwise.
 
     Chunk by chunk of output frames (with margins, so the result is the whole take's sampling up to
-    rounding), stopping at the first chunk that fails: a take that needs the low-pass pays for one chunk.
-    The last ``_CHECK_END`` output frames' span is not checked: the samples' spline ends there with its own
-    end conditions, not the input's (their effect decays as 0.268^k: from 0.3 degrees at a fast 30 fps
-    take's end to 4e-8 after 12 frames)."""
+    rounding and quaternion sign), stopping at the first chunk that fails: a take that needs the low-pass
+    pays for one chunk. Where the last output frame falls before the input's last frame (a take whose
+    frame time was rounded, 0.0333333 s), the samples' spline ends with other end conditions than the
+    input's: over the last ``_CHECK_END`` output frames' span the two differ by up to 0.4 degrees and
+    0.6 mm on fast real takes (decaying as 0.268^k from the end), so there the check is coarse
+    (``_TAIL_ANGLE``, ``_TAIL_DIST``: it still catches what would alias by degrees), and outputs shorter
+    than 3 ``_CHECK_END`` frames are not taken plain."""
     f = motion.n_frames
-    last = int(math.floor((n - 1 - _CHECK_END) * step + 1e-9))  # the last input frame checked
-    if last < 1:
+    end = (n - 1) * step  # the input frame (fractional) of the last output sample
+    tail = 0 if abs(end - (f - 1)) <= 1e-6 else _CHECK_END
+    if n < 2 or (tail and n - 1 < 3 * tail):
         return None
-    tol_dot = math.cos(math.radians(_CHECK_ANGLE) / 2.0)  # |q . p| of unit quaternions within the angle
+    last = int(math.floor(end + 1e-9))  # the last input frame checked
+    strict = int(math.floor((n - 1 - tail) * step + 1e-9))  # ... and the last one checked strictly
+    dot_tol = (math.cos(math.radians(_CHECK_ANGLE) / 2.0), math.cos(math.radians(_TAIL_ANGLE) / 2.0))
     rots, poss = [], []
     for a in range(0, n, _CHUNK):
         b = min(n, a + _CHUNK)
@@ -70,17 +77,23 @@ def _plain_if_faithful(motion: Motion, step: float, n: int, frame_time: float, m
         lo = max(0, int(math.floor(pa * step)) - _MARGIN)
         hi = min(f, int(math.ceil((pb - 1) * step)) + 1 + _MARGIN)
         plain = sample(_frames(motion, lo, hi), np.arange(pa, pb) * step - lo, frame_time, method)
-        rots.append(plain.rotations[a - pa:b - pa])
+        rot = plain.rotations[a - pa:b - pa]
+        if rots:  # each chunk's quaternions continue the last one's hemisphere
+            rot = rot * np.where(np.einsum("jk,jk->j", rots[-1][-1], rot[0]) < 0, -1.0, 1.0)[:, None]
+        rots.append(rot)
         poss.append(plain.positions[a - pa:b - pa])
         i0 = int(math.ceil(a * step - 1e-9))  # input frames that play within this chunk's span
         i1 = last if b == n else min(last, int(math.ceil(b * step - 1e-9)) - 1)
         if i1 < i0:
             continue
         back = sample(plain, np.arange(i0, i1 + 1) / step - pa, motion.frame_time, method)
-        dots = np.abs(np.einsum("fjk,fjk->fj", back.rotations, motion.rotations[i0:i1 + 1]))
-        if float(dots.min(initial=1.0)) < tol_dot:
+        coarse = np.arange(i0, i1 + 1) > strict  # (frames,)
+        dots = np.abs(np.einsum("fjk,fjk->fj", back.rotations, motion.rotations[i0:i1 + 1])).min(axis=1)
+        if np.any(dots < np.where(coarse, dot_tol[1], dot_tol[0])):
             return None
-        if float(np.abs(back.positions - motion.positions[i0:i1 + 1]).max(initial=0.0)) > _CHECK_DIST:
+        dist = np.abs(back.positions - motion.positions[i0:i1 + 1]).reshape(i1 + 1 - i0, -1).max(
+            axis=1, initial=0.0)
+        if np.any(dist > np.where(coarse, _TAIL_DIST, _CHECK_DIST)):
             return None
     return motion.replace(rotations=np.concatenate(rots), positions=np.concatenate(poss),
                           frame_time=frame_time)
@@ -93,7 +106,7 @@ def _sample_uniform(motion: Motion, step: float, n: int, frame_time: float, meth
     cubic the low-pass and the spline are fused (``sample_lowpassed``): the same result, two transposes
     fewer."""
     src = np.arange(n) * step
-    cutoff = _antialias_cutoff(motion, step, lowpass)
+    cutoff = _antialias_cutoff(motion, step, lowpass) if n > 1 else None  # one frame: nothing to alias
     if cutoff is None:
         return sample(motion, src, frame_time, method)
     plain = _plain_if_faithful(motion, step, n, frame_time, method)
@@ -121,6 +134,9 @@ def speed(motion: Motion, factor: float, method: str = "cubic", lowpass: bool = 
     factor = check_positive(factor, "--factor", "a positive number (2 plays twice as fast, 0.5 half as fast)")
     check_method(method)
     if fps is None:
+        if not math.isfinite(motion.fps * factor):
+            raise UsageError(f"--factor {factor:g} gives a frame rate of {motion.fps * factor:g} fps: it "
+                             "must be finite")
         return motion.replace(rotations=motion.rotations.copy(), positions=motion.positions.copy(),
                               frame_time=motion.frame_time / factor)
     if isinstance(fps, str) and fps.strip().lower() == "same":  # exactly the input's frame time
