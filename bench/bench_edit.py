@@ -54,6 +54,13 @@ def cases(m, fps: float):
     # a take that is the interpolant of its frames at half the rate (as after resampling up): the way
     # down checks that the plain samples hold all of it and skips the low-pass (the whole take is read)
     upsampled = edit.resample(edit.resample(m, fps / 2, lowpass=False), fps)
+    # marker trajectories of the same length: 60 markers, 20 gaps of 1-60 frames each (~1,260 runs)
+    t = np.arange(n) / fps
+    markers = (np.sin(2 * np.pi * rng.uniform(0.2, 2.0, (1, 60, 3)) * t[:, None, None])
+               + 0.001 * rng.normal(size=(n, 60, 3)))
+    for j in range(60):
+        for a, length in zip(rng.integers(0, max(1, n - 60), 20), rng.integers(1, 61, 20), strict=True):
+            markers[a:a + length, j] = np.nan
     return [
         ("cut", f"frames {at(0.1):,} to {at(0.9):,}", lambda: edit.cut(m, at(0.1), at(0.9))),
         ("copy", f"{clip_len:,} frames pasted at {at(0.5):,}, blend {blend}",
@@ -93,6 +100,14 @@ def cases(m, fps: float):
         ("filter", "Savitzky-Golay, 11 frames, order 3", lambda: edit.savgol(m, 11, 3)),
         ("filter", "Gaussian, sigma 2 frames", lambda: edit.gaussian(m, 2.0)),
         ("filter", "median despiking, 5 frames", lambda: edit.median(m, 5)),
+        ("filter", "markers (60, 20 gaps each): Butterworth 6 Hz, per run",
+         lambda: edit.filter_markers(markers, fps, "butterworth", cutoff=6.0)),
+        ("filter", "markers: Savitzky-Golay, 11 frames", lambda: edit.filter_markers(markers, fps, "savgol",
+                                                                                      window=11)),
+        ("filter", "markers: Gaussian, sigma 2 frames", lambda: edit.filter_markers(markers, fps, "gaussian",
+                                                                                     sigma=2.0)),
+        ("filter", "markers: median despiking, 5 frames", lambda: edit.filter_markers(markers, fps, "median",
+                                                                                       window=5)),
     ]
 
 
@@ -154,6 +169,8 @@ def main() -> None:
         "back. The Butterworth runs as its gain in the frequency domain (a real FFT and its inverse per "
         "row, whatever the order, so the order-8 anti-alias filter of `speed --fps same` above 1 and "
         "`resample` to a lower rate costs what order 4 does), and is fused with the resampling spline there. "
+        "Marker filters: runs of similar length (4 classes per doubling) laid out in rows with their own end "
+        "padding by a compiled kernel and filtered together, so the Python loop is over classes, not runs. "
         "Before it, a check whether the plain samples reproduce the input (interpolated back, chunk by chunk "
         "of 4,096 output frames): a take that needs the filter fails it on the first chunk (a few ms); one "
         "up-sampled from the output's rate passes it on all of them and is sampled without the filter (its "

@@ -190,6 +190,36 @@ def test_marker_filters_never_reach_across_a_gap(seed, method):
         assert np.nanstd(np.diff(out, 2, axis=0)) < 0.5 * np.nanstd(np.diff(gaps, 2, axis=0))
 
 
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), case=st.sampled_from([
+    ("butterworth", dict(cutoff=6.0)), ("butterworth", dict(cutoff=40.0, order=2)),
+    ("savgol", dict(window=11, polyorder=3)), ("savgol", dict(window=31, polyorder=2)),
+    ("gaussian", dict(sigma=2.0)), ("median", dict(window=5)), ("median", dict(window=7, threshold=0.0))]))
+def test_marker_runs_filtered_together_match_a_run_at_a_time(seed, case):
+    # runs of similar length share rows (each with its own end padding): the same as filtering each run
+    # length on its own, the way before (markers._by_length), to 1e-13 of a signal of a few units
+    from mocap.edit import markers as mk
+
+    method, params = case
+    rng = np.random.default_rng(seed)
+    f, m = int(rng.integers(50, 3000)), int(rng.integers(1, 8))
+    t = np.arange(f) / 120.0
+    x = (np.sin(2 * np.pi * rng.uniform(0.2, 5, (1, m, 3)) * t[:, None, None] + rng.uniform(0, 6, (1, m, 3)))
+         + 0.01 * rng.normal(size=(f, m, 3)) + 3 * rng.normal(size=(1, m, 3)))
+    for j in range(m):
+        for _ in range(int(rng.integers(0, 15))):
+            a = int(rng.integers(0, f))
+            x[a:a + int(rng.integers(1, 40)), j, int(rng.integers(0, 3))] = np.nan
+    out = filter_markers(x, 120.0, method, **params)
+    ref = np.array(x)
+    fn, _, _ = mk._row_filter(method, 120.0, params)
+    seen = np.isfinite(ref).all(axis=2)
+    ref[~seen] = np.nan
+    mk._by_length(ref, *mk.run_table(seen), fn)
+    assert np.array_equal(np.isnan(out), np.isnan(ref))
+    assert np.allclose(out, ref, atol=1e-13, rtol=0, equal_nan=True)
+
+
 def test_marker_filter_errors_and_constant():
     x = np.ones((50, 2, 3))
     assert np.allclose(filter_markers(x, 100.0, "butterworth", cutoff=10.0), x, atol=1e-12, rtol=0)

@@ -399,3 +399,35 @@ def spline_solve_eval(rows, pad, d, e, start, wts, out, cols, quat, b):
                     v[r + i] /= nn
         for r in range(c):
             out[k, cols[r]] = v[r]
+
+
+@njit(**_JIT)
+def gather_runs(x, s, n, c, reach, rows):
+    """rows (R, 3, T) = marker runs of x (F, M, 3) (run r: frames s[r] .. s[r] + n[r] - 1 of marker c[r])
+    laid out as ``mocap.edit.markers._filter_rows`` does: from offset 2 reach the run, odd reflection about
+    its first / last frame for ``reach`` frames each side, its end values of the reflection beyond."""
+    width = rows.shape[2]
+    o = 2 * reach
+    for r in range(s.size):
+        a, m, col = s[r], n[r], c[r]
+        for k in range(3):
+            x0, x1 = x[a, col, k], x[a + m - 1, col, k]
+            for t in range(width):
+                v = t - o
+                if v < 0:
+                    rows[r, k, t] = 2.0 * x0 - x[a + min(-v, reach), col, k]
+                elif v < m:
+                    rows[r, k, t] = x[a + v, col, k]
+                else:
+                    rows[r, k, t] = 2.0 * x1 - x[a + m - 1 - min(v - (m - 1), reach), col, k]
+
+
+@njit(**_JIT)
+def scatter_runs(rows, s, n, c, reach, x):
+    """x[frames of run r, c[r]] = rows[r, :, 2 reach:2 reach + n[r]] (the inverse of ``gather_runs``)."""
+    o = 2 * reach
+    for r in range(s.size):
+        a, m, col = s[r], n[r], c[r]
+        for v in range(m):
+            for k in range(3):
+                x[a + v, col, k] = rows[r, k, o + v]

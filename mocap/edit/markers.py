@@ -4,9 +4,12 @@ is seen (all three coordinates finite), so a filter never reaches across a gap; 
 
 The filters are those of ``mocap.edit.signals`` with the same options as for motions. A run shorter than a
 filter needs is handled with what fits (a shorter Savitzky-Golay or median window, a shorter reflection for
-the Butterworth filter); a single-frame run is kept as it is. Runs of the same length, of every marker,
-are filtered together as rows of one array (the filters are row by row), so the Python loop is over the
-distinct run lengths, not over markers or runs.
+the Butterworth filter); a single-frame run is kept as it is; those few lengths are filtered a length at a
+time. Longer runs of every marker are filtered together in classes of similar length (4 per doubling), each
+run laid out in a row of its class's length with its own end padding (``_bucketed``; compiled layout and
+write-back, ``mocap.edit._jit.gather_runs`` / ``scatter_runs``), so the Python loop is over a few dozen
+classes, not over runs, and the results are the run's own (to ~1e-14). Without numba every length is
+filtered on its own (numpy's gathers for the layout cost more than they save).
 
 `filter_marker_take` does the same on a `Markers` take (with the command line's option names and times in
 frames or seconds); `mocap edit filter IN.trc|IN.c3d -o OUT.trc|OUT.c3d` calls it.
@@ -45,10 +48,16 @@ def run_table(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _row_filter(method: str, fps: float, params: dict):
+    """(row filter, reach, savgol (window, polyorder) or None): the filter of (rows, frames) arrays, and the
+    frames of odd reflection it adds at each end (its reach beyond a run's ends: the Butterworth's padding,
+    after which its start-up transient is below 1e-14, the Gaussian's radius, half the median's window or
+    Savitzky-Golay's). Runs with at least ``reach + 1`` frames (Savitzky-Golay: ``window``) get the full
+    treatment; shorter ones what fits."""
     if method == "butterworth":
         cutoff = signals.check_cutoff(params.get("cutoff"), fps)
         order = signals.check_order(params.get("order", 4))
-        return lambda x: signals.butterworth(x, fps, cutoff, order)
+        return (lambda x: signals.butterworth(x, fps, cutoff, order)), signals.butterworth_pad(
+            fps, cutoff, order), None
     if method == "savgol":
         polyorder = params.get("polyorder", 3)
         window = signals.check_window(params.get("window"), minimum=signals.savgol_min_window(polyorder))
@@ -57,16 +66,16 @@ def _row_filter(method: str, fps: float, params: dict):
             w = min(window, x.shape[-1] if x.shape[-1] % 2 else x.shape[-1] - 1)
             return signals.savgol(x, w, polyorder) if w > polyorder else x
 
-        return sg
+        return sg, window // 2, (window, polyorder)
     if method == "gaussian":
         sigma = signals.check_positive(params.get("sigma"), "--sigma", "a positive number of frames")
-        return lambda x: signals.gaussian(x, sigma)
+        return (lambda x: signals.gaussian(x, sigma)), int(4.0 * sigma + 0.5), None
     if method == "median":
         window = signals.check_window(params.get("window", 5))
         threshold = float(params.get("threshold", 3.0))
         if not threshold >= 0:
             raise UsageError(f"--threshold must be a number >= 0, got {threshold!r}")
-        return lambda x: signals.despike(x, window, threshold)
+        return (lambda x: signals.despike(x, window, threshold)), window // 2, None
     raise UsageError(f"--method must be one of butterworth, savgol, gaussian, median, not {method!r}")
 
 
@@ -80,10 +89,18 @@ def filter_markers(markers, fps: float, method: str = "butterworth", **params) -
     if x.ndim != 3 or x.shape[2] != 3:
         raise UsageError(f"marker trajectories must have shape (frames, markers, 3), not {x.shape}")
     fps = signals.check_positive(fps, "fps", "a positive frame rate")
-    fn = _row_filter(method, fps, params)
+    fn, reach, sg = _row_filter(method, fps, params)
     seen = np.isfinite(x).all(axis=2)
     x[~seen] = np.nan  # a partly missing sample is a gap
     starts, lengths, cols = run_table(seen)
+    full = lengths >= (sg[0] if sg else reach + 1)
+    _by_length(x, starts[~full], lengths[~full], cols[~full], fn)
+    _bucketed(x, starts[full], lengths[full], cols[full], fn, reach, sg)
+    return x
+
+
+def _by_length(x, starts, lengths, cols, fn) -> None:
+    """Runs filtered in place as rows of one array per distinct length (for the short runs: few lengths)."""
     for length in np.unique(lengths[lengths >= 2]).tolist():
         pick = lengths == length
         frames = starts[pick][:, None] + np.arange(length)  # (n, L)
@@ -91,7 +108,63 @@ def filter_markers(markers, fps: float, method: str = "butterworth", **params) -
         rows = x[frames, col].transpose(0, 2, 1).reshape(-1, length)  # (n * 3, L): x, y, z of each run
         out = fn(np.ascontiguousarray(rows)).reshape(-1, 3, length).transpose(0, 2, 1)
         x[frames, col] = out
-    return x
+
+
+_PER_OCTAVE = 4  # length classes per doubling of the run length (rows padded up to the longest in each)
+_BUCKET_VALUES = 1 << 22  # values per block of rows filtered at once (~32 MB)
+
+
+def _bucketed(x, starts, lengths, cols, fn, reach: int, sg) -> None:
+    """Runs of at least ``reach + 1`` frames filtered in place, those of similar length together: each run
+    laid out in a row of its class's common length as [its first padded value, reach times | ``reach``
+    frames of odd reflection | the run | ``reach`` frames of odd reflection | its last padded value up to
+    the row's end]. Within the run a row filter then sees what it sees of the run alone (its own odd
+    padding, then, for the Butterworth, the constant continuation both its paths assume; a FIR filter
+    reaches no further than ``reach``), so the results are the run's own (to ~1e-14, for the Butterworth
+    whose impulse response is cut there). Savitzky-Golay's ends are polynomial fits over the run's first
+    and last windows, not a padding: they are refitted per run (``sg``)."""
+    from mocap.edit import _kernels as K
+
+    if starts.size == 0:
+        return
+    jit = K.jit()
+    if jit is None:  # without the compiled layout, a length at a time is faster than numpy's gathers
+        _by_length(x, starts, lengths, cols, fn)
+        return
+    cls = np.floor(_PER_OCTAVE * np.log2(lengths)).astype(np.int64)
+    for c in np.unique(cls).tolist():
+        idx = np.flatnonzero(cls == c)
+        width = int(lengths[idx].max()) + 4 * reach
+        per = max(1, _BUCKET_VALUES // (3 * width))
+        for k in range(0, idx.size, per):
+            _filter_rows(x, starts[idx[k:k + per]], lengths[idx[k:k + per]], cols[idx[k:k + per]], width,
+                         fn, reach, sg, jit)
+
+
+def _filter_rows(x, s, n, c, width: int, fn, reach: int, sg, jit) -> None:
+    rows = np.empty((s.size, 3, width))
+    jit.gather_runs(x, s, n, c, reach, rows)
+    out = fn(rows.reshape(-1, width)).reshape(-1, 3, width)  # (R, 3, T)
+    if sg is not None:
+        _savgol_ends(out, rows, n, reach, *sg)
+    jit.scatter_runs(np.ascontiguousarray(out), s, n, c, reach, x)
+
+
+def _savgol_ends(out, rows, n, reach: int, window: int, polyorder: int) -> None:
+    """Savitzky-Golay's ``mode="interp"`` at both ends of every run (filtered rows ``out`` and the runs' laid
+    out rows, both (R, 3, T), the run from offset 2 ``reach``): the polynomial fitted to the run's first
+    (last) ``window`` samples, evaluated at its first (last) ``window // 2`` frames."""
+    h = window // 2
+    vander = np.vander(np.arange(window, dtype=np.float64) - h, polyorder + 1, increasing=True)  # centred
+    fit = np.linalg.pinv(vander)  # (p + 1, window): the coefficients from the samples
+    head, tail = vander[:h] @ fit, vander[window - h:] @ fit  # (h, window) each
+    o = 2 * reach
+    out[:, :, o:o + h] = rows[:, :, o:o + window] @ head.T
+    cols = o + n[:, None] - window + np.arange(window)  # (R, window): each run's last window
+    rr = np.arange(n.size)[:, None, None]
+    last = rows[rr, np.arange(3)[None, :, None], cols[:, None, :]]  # (R, 3, window)
+    tail_cols = (o + n[:, None] - h + np.arange(h))[:, None, :]  # (R, 1, h)
+    out[rr, np.arange(3)[None, :, None], tail_cols] = last @ tail.T
 
 
 def filter_marker_take(take, values: dict):
