@@ -134,14 +134,44 @@ def test_reverse_is_exact():
 
 def test_timewarp_hits_its_keys_and_is_monotone():
     m = random_motion(3, 200)
-    out = timewarp(m, [(50, 80), (120, 130)])
+    out = timewarp(m, [(50, 80), (120, 130)], lowpass=True)
     assert out.n_frames == 130 + (199 - 120) + 1
     assert max_angle_deg(out.rotations[80], m.rotations[50]) < 1e-9
-    assert max_angle_deg(out.rotations[130], m.rotations[120]) < 1e-9
+    # (source frames 50 to 120 play 1.4 times as fast: low-passed there, the key's pose by 5e-9 degrees)
+    assert max_angle_deg(out.rotations[130], m.rotations[120]) < 1e-7
+    exact = timewarp(m, [(50, 80), (120, 130)], lowpass=False)
+    assert max_angle_deg(exact.rotations[130], m.rotations[120]) < 1e-9
     assert max_angle_deg(out.rotations[-1], m.rotations[-1]) < 1e-9
     # the identity map gives the motion back
     same = timewarp(m, [(100, 100)])
     assert max_angle_deg(same.rotations, m.rotations) < 1e-6
+
+
+def test_timewarp_with_lowpass_filters_where_it_runs_faster():
+    m = random_motion(3, 3000, fps=120)
+    t = np.arange(m.n_frames) / m.fps
+    pos = m.positions.copy()
+    pos[:, 0, 0] += 0.01 * np.sin(2 * np.pi * 50 * t)  # a 50 Hz tremor: read 4 times as fast, it aliases
+    shaky = m.replace(positions=pos)
+    keys = [(500, 500), (2500, 1000)]  # rate 1, then 4 (PCHIP: a smooth ramp between), then 1 again
+    out, plain = timewarp(shaky, keys, lowpass=True), timewarp(shaky, keys)
+    clean = timewarp(m, keys, lowpass=True)
+    fast = slice(600, 900)
+    assert np.abs(plain.positions[fast, 0, 0] - clean.positions[fast, 0, 0]).max() > 5e-3
+    assert np.abs(out.positions[fast, 0, 0] - clean.positions[fast, 0, 0]).max() < 1e-6
+    # where the map runs at normal speed nothing is filtered
+    assert max_angle_deg(out.rotations[:400], plain.rotations[:400]) < 1e-9
+    # the filter fades in and out with the rate: no frame steps further than the unfiltered output's do
+    assert np.abs(np.diff(out.positions, axis=0)).max() <= np.abs(np.diff(plain.positions, axis=0)).max()
+    # a smooth motion comes through untouched
+    smooth = random_motion(5, 3000, fps=120, max_hz=1.0)
+    untouched = timewarp(smooth, keys, lowpass=False).rotations
+    assert max_angle_deg(timewarp(smooth, keys, lowpass=True).rotations, untouched) < 1e-6
+    # a straight map at rate 2 is speed 2 at the same frame rate (away from the ends' filter transients)
+    # (PCHIP is straight up to the key at 1000; the end's slope of 1 bends it after)
+    line = timewarp(m, [(1000, 500), (2000, 1000), (2998, 1499)], lowpass=True)
+    ref = speed(m, 2, fps="same")
+    assert max_angle_deg(line.rotations[100:900], ref.rotations[100:900]) < 1e-6
 
 
 def test_interpolation_passes_through_frames_and_matches_slerp():

@@ -261,7 +261,7 @@ def _timewarp(m, v):
             raise UsageError(f"--key must be SOURCE=TARGET (frames or seconds, e.g. 2s=3s), not {text!r}")
         keys.append((parse_time(src, m.frame_time, "--key", fractional=True),
                      parse_time(dst, m.frame_time, "--key", fractional=True)))
-    return timewarp(m, keys, v.choice("method"))
+    return timewarp(m, keys, v.choice("method"), lowpass=v.flag("lowpass"))
 
 
 def _reverse(m, v):
@@ -447,6 +447,8 @@ OPS: dict[str, Op] = {op.name: op for op in [
         Option("key", "text", "source time SOURCE plays at output time TARGET (repeat)", repeat=True,
                metavar="SOURCE=TARGET", required=True),
         _METHOD,
+        Option("lowpass", "flag", "low-pass where the map runs faster than real time (anti-alias; key poses "
+               "there become the low-passed poses)"),
     ), _timewarp),
     Op("reverse", "play backwards", (), _reverse),
     Op("rotate", "turn the whole take about an axis through a pivot", (

@@ -3,11 +3,13 @@
 ``speed`` by default keeps every frame and changes the frame rate (exact). Otherwise the output is the input
 sampled at new (fractional) source frames (``mocap.edit.interpolate``: rotations by slerp or a cubic,
 positions by a cubic). Where that reads the input faster than its own rate (``resample`` to a lower rate,
-``speed`` above 1 at a given rate) the input is first low-passed below the output's Nyquist frequency (a
+``speed`` above 1 at a given rate, ``timewarp`` with ``lowpass`` where its map runs faster) the input is
+first low-passed below the output's Nyquist frequency (a
 zero-phase Butterworth of order 8 at 0.9 times the output's Nyquist frequency, on the rotations as
 ``mocap.edit.filters.butterworth`` does it) so fast detail does not alias into slow wobble, unless the plain
 samples already hold everything the input has (it is their interpolant, as after resampling up from that
-rate: then the frames come back exactly); ``lowpass=False`` skips it."""
+rate: then the frames come back exactly); ``lowpass=False`` skips it (``timewarp``: ``lowpass=True``
+asks for it)."""
 
 from __future__ import annotations
 
@@ -157,10 +159,13 @@ def resample(motion: Motion, fps: float, method: str = "cubic", lowpass: bool = 
     return _sample_uniform(motion, step, n, 1.0 / fps, method, lowpass)
 
 
-def timewarp(motion: Motion, keys, method: str = "cubic") -> Motion:
+def timewarp(motion: Motion, keys, method: str = "cubic", lowpass: bool = False) -> Motion:
     """Retimed so that source frame ``s`` plays at output frame ``d`` for each key ``(s, d)`` (fractional
     frames allowed): the map from output to source time is the monotone piecewise-cubic (PCHIP) through the
-    keys, starting at (0, 0) and, after the last key, going on at normal speed to the last frame."""
+    keys, starting at (0, 0) and, after the last key, going on at normal speed to the last frame (so each
+    key's source pose plays exactly at its time). ``lowpass``: where the map reads the input faster than
+    its rate, low-pass it as ``speed`` at that rate would (``_sample_warped``; key poses in fast stretches
+    are then the low-passed poses; about 2.3 times the time)."""
     from scipy.interpolate import PchipInterpolator
 
     check_method(method)
@@ -188,7 +193,100 @@ def timewarp(motion: Motion, keys, method: str = "cubic") -> Motion:
                          f"{_f(src[i + 1])}={_f(dst[i + 1])} follows {_f(src[i])}={_f(dst[i])}")
     warp = PchipInterpolator(dst, src)
     n = _count(dst[-1])
-    return sample(motion, np.clip(warp(np.arange(n, dtype=np.float64)), 0, last), motion.frame_time, method)
+    out_frames = np.arange(n, dtype=np.float64)
+    at = np.clip(warp(out_frames), 0, last)
+    if not lowpass or motion.n_frames < 3:
+        return sample(motion, at, motion.frame_time, method)
+    return _sample_warped(motion, at, warp.derivative()(out_frames), method)
+
+
+def _runs(mask: np.ndarray):
+    """(start, stop) of each run of True in a 1-D boolean array."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True)
+
+
+_LEVEL_STEP = math.sqrt(2.0)  # rates of the anti-alias levels of timewarp: 1, 1.41, 2, 2.83, ...
+_LEVEL_FADE = 1.1  # each level fades in over rates L to 1.1 L (from the level below)
+
+
+def _at(motion: Motion, src: np.ndarray, rate: float, method: str) -> tuple[np.ndarray, np.ndarray]:
+    """(rotations, positions) at the increasing source frames ``src`` of the motion, low-passed for reading
+    it ``rate`` times as fast (none for a rate of 1). Only the source frames around ``src`` are read, with
+    margins where the filter's and the spline's end effects have died out (six cutoff periods; 48
+    frames)."""
+    if rate <= 1.0:
+        cutoff, margin = None, 48
+    else:
+        cutoff = check_cutoff(ANTIALIAS * motion.fps / (2.0 * rate), motion.fps)
+        margin = int(math.ceil(6.0 * motion.fps / cutoff)) + 48
+    lo = max(0, int(math.floor(src[0])) - margin)
+    hi = min(motion.n_frames, int(math.ceil(src[-1])) + 1 + margin)
+    part = _frames(motion, lo, hi)
+    if cutoff is None:
+        m = sample(part, src - lo, motion.frame_time, method)
+    elif method == "cubic" and part.n_frames > 2:
+        fn, mean_window = butterworth_rows(part.fps, cutoff, ANTIALIAS_ORDER)
+        m = sample_lowpassed(part, src - lo, motion.frame_time, fn, mean_window)
+    else:
+        m = sample(butterworth(part, cutoff, order=ANTIALIAS_ORDER), src - lo, motion.frame_time, method)
+    return m.rotations, m.positions
+
+
+def _nlerp(r0: np.ndarray, r1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Normalised linear blend of nearby unit quaternions (K, J, 4), weights (K,) of ``r1``: two levels of
+    ``_sample_warped`` differ by fine detail, far below a radian, where this is slerp to O(angle^3)."""
+    sign = np.where(np.einsum("kjc,kjc->kj", r0, r1) < 0, -1.0, 1.0)
+    r = r1 * (sign * w[:, None])[..., None]
+    r += r0 * (1.0 - w)[:, None, None]
+    r /= np.linalg.norm(r, axis=-1, keepdims=True)
+    same = (r0 == r1).all(axis=-1)  # a joint both levels agree on (a constant one) keeps its value exactly
+    r[same] = r0[same]
+    return r
+
+
+def _runs(mask: np.ndarray):
+    """(start, stop) of each run of True in a 1-D boolean array."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True)
+
+
+def _sample_warped(motion: Motion, src: np.ndarray, rate: np.ndarray, method: str) -> Motion:
+    """The motion at source frames ``src`` (K,) read at ``rate`` (K,) source frames per output frame,
+    low-passed where the rate is above 1: levels of the anti-alias filter for rates 1 (none), 1.41, 2,
+    2.83, ... up to the largest rate; a frame whose rate is in (L_prev, L] takes level L, faded in from
+    the level below over rates L_prev to 1.1 L_prev (weights linear in log rate: the detail fades out as
+    the motion speeds up, no pop). So a frame is filtered at least as much as its rate needs (at most a
+    factor 1.41 more), except in the fades. Each level is computed only over the frames that use it."""
+    k_out = src.size
+    top = float(rate.max(initial=0.0))
+    if top <= 1.0 + 1e-9:
+        return sample(motion, src, motion.frame_time, method)
+    levels = [1.0]
+    while levels[-1] * _LEVEL_STEP < top * (1.0 - 1e-9):
+        levels.append(levels[-1] * _LEVEL_STEP)
+    levels = np.array([*levels, top])
+    v = np.clip(rate, 1.0, top)
+    own = np.searchsorted(levels, v, side="left")  # the frame's level: levels[own - 1] < v <= levels[own]
+    below = levels[np.maximum(own - 1, 0)]
+    fade = np.where(own > 0, np.clip(np.log(v / below) / math.log(_LEVEL_FADE), 0.0, 1.0), 1.0)
+    rot = np.empty((k_out,) + motion.rotations.shape[1:])
+    pos = np.empty((k_out,) + motion.positions.shape[1:])
+    for j in range(levels.size):
+        # this level's own frames, and the frames of the next level fading in from it
+        for a, b in _runs((own == j) | ((own == j + 1) & (fade < 1.0))):
+            r, p = _at(motion, src[a:b], float(levels[j]), method)
+            # own frames take this level, and so (for now) do the next level's frames fading in from it;
+            # own frames still fading in blend it with the level below, stored there on the last pass
+            blend = np.flatnonzero((own[a:b] == j) & (fade[a:b] < 1.0))
+            if blend.size:
+                i, w = blend + a, fade[a:b][blend]
+                rot_i = _nlerp(rot[i], r[blend], w)
+                pos_i = pos[i] + w[:, None, None] * (p[blend] - pos[i])
+            rot[a:b], pos[a:b] = r, p
+            if blend.size:
+                rot[i], pos[i] = rot_i, pos_i
+    return Motion(motion.skeleton, rot, pos, motion.frame_time)
 
 
 def reverse(motion: Motion) -> Motion:
