@@ -10,6 +10,8 @@ k)``, ``cut(m, k)``: both keep frame k) and joining the halves with no blend giv
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from mocap.edit.blend import crossfade, ease_weights, joint_speeds, seam_weights
@@ -97,8 +99,6 @@ def _weights(a: Motion, wa, wb, sides, n: int, what: str) -> np.ndarray:
         limit = max(_max_speed(m, slice(None)) for m, _ in sides)
         w, peak = seam_weights(a.skeleton, *wa, *wb, a.frame_time, limit)
     if peak > limit * (1.0 + 1e-9):
-        import warnings
-
         warnings.warn(MocapWarning(
             f"{what}: a cross-fade of {n} frames cannot keep every joint under the clips' fastest speed "
             f"({limit:.3g} m/s): its poses are too far apart for that; it peaks at {peak / limit:.3f} "

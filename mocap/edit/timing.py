@@ -200,12 +200,6 @@ def timewarp(motion: Motion, keys, method: str = "cubic", lowpass: bool = False)
     return _sample_warped(motion, at, warp.derivative()(out_frames), method)
 
 
-def _runs(mask: np.ndarray):
-    """(start, stop) of each run of True in a 1-D boolean array."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True)
-
-
 _LEVEL_STEP = math.sqrt(2.0)  # rates of the anti-alias levels of timewarp: 1, 1.41, 2, 2.83, ...
 _LEVEL_FADE = 1.1  # each level fades in over rates L to 1.1 L (from the level below)
 
