@@ -237,6 +237,8 @@ def test_marker_filter_errors_and_constant():
         filter_markers(x, 100.0, "butterworth", cutoff=60.0)
     with pytest.raises(UsageError, match="shape \\(frames, markers, 3\\)"):
         filter_markers(np.ones((5, 3)), 100.0, "gaussian", sigma=1.0)
+    with pytest.raises(UsageError, match="--cutoff 1e-300 Hz is too low: at least 0.0001 Hz"):
+        filter_markers(x, 100.0, "butterworth", cutoff=1e-300)
 
 
 # ------------------------------------------------------------------------------------------------ kernels

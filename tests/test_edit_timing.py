@@ -199,8 +199,25 @@ def test_interpolation_passes_through_frames_and_matches_slerp():
     (lambda m: timewarp(m, [(50, 40), (60, 30)]), "source and target times must both increase"),
     (lambda m: timewarp(m, [(500, 40)]), "the source time must be a frame in 0..99"),
     (lambda m: timewarp(m, []), "--key is needed"),
+    (lambda m: speed(m, 1e-6, fps="same"), "would have 99,000,001 frames"),
+    (lambda m: resample(m, 1e300), "at most 10,000,000 frames and 2 GiB"),
+    (lambda m: timewarp(m, [(50, 1e12)]), "timewarp to 1e+12 frames would have"),
 ])
 def test_bad_values_are_usage_errors(call, needle):
     with pytest.raises(UsageError) as e:
         call(random_motion(5, 100))
     assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_times_in_frames_or_seconds():
+    from mocap.edit.times import parse_time
+
+    assert parse_time("120", 1 / 60, "--at") == 120 and parse_time("2.5s", 1 / 60, "--at") == 150
+    assert parse_time("0.21s", 1 / 100, "--key", fractional=True) == pytest.approx(21.0)
+    assert parse_time("12.5", 1 / 60, "--key", fractional=True) == 12.5
+    for bad, needle in (("abc", "must be frames (120) or seconds"), ("1e400s", "must be a finite time"),
+                        ("99999999999999999999", "is 1e+20 frames away: at most 10,000,000,000 frames"),
+                        (True, "must be frames")):
+        with pytest.raises(UsageError) as e:
+            parse_time(bad, 1 / 60, "--window")
+        assert needle in str(e.value), (bad, str(e.value))

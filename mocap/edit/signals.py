@@ -53,7 +53,13 @@ def check_cutoff(cutoff, fps: float, option: str = "--cutoff") -> float:
     if isinstance(cutoff, bool) or not (math.isfinite(c) and 0 < c < nyquist):
         raise UsageError(f"{option} must be a frequency in Hz between 0 and {nyquist:.6g} (the Nyquist "
                          f"frequency, half of {fps:.6g} fps), exclusive, got {cutoff!r}")
+    if c < fps * MIN_CUTOFF_RATIO:  # a period of over a million frames: its windows would not fit in memory
+        raise UsageError(f"{option} {c:g} Hz is too low: at least {fps * MIN_CUTOFF_RATIO:.3g} Hz (a period "
+                         f"of at most {1 / MIN_CUTOFF_RATIO:,.0f} frames at {fps:.6g} fps)")
     return c
+
+
+MIN_CUTOFF_RATIO = 1e-6  # the lowest cutoff, as a fraction of the frame rate
 
 
 def check_order(order, option: str = "--order") -> int:

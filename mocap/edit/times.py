@@ -23,6 +23,16 @@ def parse_time(value, frame_time: float, option: str, *, fractional: bool = Fals
     """Frame index of ``value``: an int (frames), or a string ``"120"`` / ``"120f"`` (frames) or ``"2.5s"``
     (seconds). With ``fractional`` a fraction of a frame is kept (``"12.5"``, ``"0.21s"``), otherwise
     seconds are rounded to the nearest frame. Raises UsageError naming ``option`` otherwise."""
+    t = _parse(value, frame_time, option, fractional)
+    if abs(t) > MAX_FRAMES:
+        raise UsageError(f"{option} {value!r} is {abs(t):.4g} frames away: at most {MAX_FRAMES:,} frames")
+    return t
+
+
+MAX_FRAMES = 10_000_000_000  # a time further than this from frame 0 is an error (not an overflow later)
+
+
+def _parse(value, frame_time: float, option: str, fractional: bool) -> float | int:
     if isinstance(value, bool):
         raise UsageError(f"{option} must be frames (120) or seconds ('2.5s'), not {value!r}")
     if isinstance(value, int):

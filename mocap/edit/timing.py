@@ -120,9 +120,22 @@ def _sample_uniform(motion: Motion, step: float, n: int, frame_time: float, meth
     return sample(butterworth(motion, cutoff, order=ANTIALIAS_ORDER), src, frame_time, method)
 
 
-def _count(span: float) -> int:
-    """Output frames covering ``span`` output frame steps (a step beyond the last frame is not taken)."""
-    return int(math.floor(span + 1e-6)) + 1
+MAX_OUTPUT_FRAMES = 10_000_000  # the longest result (as the reconstruction's max_frames)
+MAX_OUTPUT_VALUES = 1 << 28  # and the most numbers in it (2 GiB of float64)
+
+
+def _count(span: float, motion: Motion | None = None, what: str = "the result") -> int:
+    """Output frames covering ``span`` output frame steps (a step beyond the last frame is not taken); with
+    ``motion``, a UsageError where that many frames of its joints would be more than the limits."""
+    if not math.isfinite(span) or span > 1e15:
+        span = 1e15
+    n = int(math.floor(span + 1e-6)) + 1
+    if motion is not None:
+        values = n * (motion.rotations.shape[1] * 4 + motion.positions.shape[1] * 3)
+        if n > MAX_OUTPUT_FRAMES or values > MAX_OUTPUT_VALUES:
+            raise UsageError(f"{what} would have {n:,} frames ({values * 8 / 2**30:,.1f} GiB): at most "
+                             f"{MAX_OUTPUT_FRAMES:,} frames and {MAX_OUTPUT_VALUES * 8 / 2**30:.0f} GiB")
+    return n
 
 
 def speed(motion: Motion, factor: float, method: str = "cubic", lowpass: bool = True, *,
@@ -146,7 +159,7 @@ def speed(motion: Motion, factor: float, method: str = "cubic", lowpass: bool = 
     else:
         out_fps = check_positive(fps, "--fps", "a positive frame rate in frames per second, or same")
         step, frame_time = factor * motion.fps / out_fps, 1.0 / out_fps  # source frames per output frame
-    n = _count((motion.n_frames - 1) / step)
+    n = _count((motion.n_frames - 1) / step, motion, f"speed {factor:g} at {1 / frame_time:g} fps")
     return _sample_uniform(motion, step, n, frame_time, method, lowpass)
 
 
@@ -155,7 +168,7 @@ def resample(motion: Motion, fps: float, method: str = "cubic", lowpass: bool = 
     fps = check_positive(fps, "--fps", "a positive frame rate in frames per second")
     check_method(method)
     step = (1.0 / fps) / motion.frame_time  # source frames per output frame
-    n = _count((motion.n_frames - 1) / step)
+    n = _count((motion.n_frames - 1) / step, motion, f"resample --fps {fps:g}")
     return _sample_uniform(motion, step, n, 1.0 / fps, method, lowpass)
 
 
@@ -191,8 +204,8 @@ def timewarp(motion: Motion, keys, method: str = "cubic", lowpass: bool = False)
         i = int(bad[0])
         raise UsageError(f"--key: source and target times must both increase; "
                          f"{_f(src[i + 1])}={_f(dst[i + 1])} follows {_f(src[i])}={_f(dst[i])}")
+    n = _count(dst[-1], motion, f"timewarp to {_f(dst[-1])} frames")
     warp = PchipInterpolator(dst, src)
-    n = _count(dst[-1])
     out_frames = np.arange(n, dtype=np.float64)
     at = np.clip(warp(out_frames), 0, last)
     if not lowpass or motion.n_frames < 3:
