@@ -79,6 +79,8 @@ def _one_line_warnings(debug: bool):
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
+    if debug:  # anywhere on the line, as the errors' hint says ('mocap edit warp ... --debug' too)
+        argv = ["--debug", *(a for a in argv if a != "--debug")]
     try:
         parser = build_parser()
         args = parser.parse_args(argv)

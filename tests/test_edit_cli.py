@@ -172,6 +172,8 @@ def test_script_may_not_overwrite_a_file_it_reads(tmp_path):
     (["edit", "speed", "{w}", "-o", "{o}", "--factor", "0"], 2, "--factor must be a positive number"),
     (["edit", "speed", "{w}", "-o", "{o}", "--factor", "-1"], 2, "--factor must be a positive number"),
     (["edit", "speed", "{w}", "-o", "{o}"], 2, "--factor is required"),
+    (["edit", "paste", "{w}", "-o", "{o}", "--clip", "{w}", "--clip-start", "999", "--at", "5"], 2,
+     "--clip-start must be a frame in 0..240"),
     (["edit", "speed", "{w}", "2", "-o", "{o}", "--method", "slerp"], 2,
      "--method and --no-lowpass apply only with --fps"),
     (["edit", "speed", "{w}", "1e308", "-o", "{o}"], 2, "--factor 1e+308 gives a frame rate of inf fps"),
@@ -247,6 +249,15 @@ def test_speed_and_resample_take_their_value_positionally(tmp_path):
     assert a.read_bytes() == b.read_bytes() and read_bvh(a).fps == 60
     assert main(["edit", "speed", str(src), "0.5", "-o", str(tmp_path / "c.bvh")]) == 0
     assert main(["edit", "speed", str(src), "0.5", "--factor", "2", "-o", str(tmp_path / "d.bvh")]) == 2
+
+
+def test_debug_anywhere_on_the_line_shows_the_traceback(tmp_path):
+    from mocap.errors import UsageError
+
+    out = tmp_path / "o.bvh"
+    assert main(["edit", "cut", str(SAMPLE), "-o", str(out), "--end", "900"]) == 2
+    with pytest.raises(UsageError, match="--end must be a frame"):
+        main(["edit", "cut", str(SAMPLE), "-o", str(out), "--end", "900", "--debug"])
 
 
 def test_speed_keeps_the_frames_or_samples_at_a_given_rate(tmp_path):

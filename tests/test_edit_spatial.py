@@ -151,3 +151,11 @@ def test_mirror_errors():
         scale(m, 0)
     with pytest.raises(UsageError, match="--pivot must be origin, root or three numbers"):
         rotate(m, 10, pivot="middle")
+
+
+def test_mirror_normal_of_any_length():
+    m = random_motion(11, 20)
+    ref = mirror(m)
+    for normal in ([1e-200, 0.0, 0.0], [1e200, 0.0, 0.0], [5e-324, 0.0, 0.0]):
+        out = mirror(m, normal=normal)
+        assert np.array_equal(out.rotations, ref.rotations) and np.array_equal(out.positions, ref.positions)

@@ -207,6 +207,7 @@ def test_copy_of_a_span_over_itself_is_the_identity():
     (lambda m: cut(m, 50, 10), "--end (10) must not be before --start (50)"),
     (lambda m: concat(m, m, blend=200), "--blend must be a whole number of frames in 0..99"),
     (lambda m: loop(m, 60), "--blend must be a whole number of frames in 1..49"),
+    (lambda m: loop(cut(m, 0, 1)), "loop needs a clip of at least 3 frames"),
     (lambda m: paste(m, m), "give exactly one of --at"),
     (lambda m: paste(m, m, at=100), "--at must be a frame in 0..99"),
 ])

@@ -72,6 +72,7 @@ def filter_rotations(rot: np.ndarray, fn, mean_window: int, joints=None, robust:
     ``sink(joint_indices, quaternions (j, 4, F))`` (possibly from two threads at once; every joint once),
     so a following stage that works frames last (the resampling spline) needs no transpose."""
     f, n_joints = rot.shape[:2]
+    mean_window = min(mean_window, 2 * f + 1)  # wider than the take is its mean (a low cutoff's window)
     joints = np.arange(n_joints) if joints is None else np.asarray(joints, dtype=np.intp)
     if sink is not None:
         joints = np.arange(n_joints)
@@ -295,7 +296,7 @@ def savgol(motion: Motion, window: int, polyorder: int = 3, joints=None, channel
 
 def gaussian(motion: Motion, sigma: float, joints=None, channels: str = "all") -> Motion:
     """Gaussian smoothing, standard deviation ``sigma`` frames (> 0)."""
-    sigma = signals.check_positive(sigma, "--sigma", "a positive number of frames (or seconds, '0.02s')")
+    sigma = signals.check_sigma(sigma)
     return _apply(motion, lambda x: signals.gaussian(x, sigma), int(round(4 * sigma)) + 1, joints, channels)
 
 

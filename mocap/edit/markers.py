@@ -68,7 +68,7 @@ def _row_filter(method: str, fps: float, params: dict):
 
         return sg, window // 2, (window, polyorder)
     if method == "gaussian":
-        sigma = signals.check_positive(params.get("sigma"), "--sigma", "a positive number of frames")
+        sigma = signals.check_sigma(params.get("sigma"))
         return (lambda x: signals.gaussian(x, sigma)), int(4.0 * sigma + 0.5), None
     if method == "median":
         window = signals.check_window(params.get("window", 5))

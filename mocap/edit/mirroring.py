@@ -203,6 +203,7 @@ def mirror(motion: Motion, normal=None, pivot=None, pairs=()) -> Motion:
     n_w = np.array([1.0, 0.0, 0.0]) if normal is None else np.asarray(normal, dtype=np.float64)
     if n_w.shape != (3,) or not np.all(np.isfinite(n_w)) or not np.any(n_w):
         raise UsageError(f"--normal must be x, y or three numbers (a horizontal direction), not {normal!r}")
+    n_w = n_w / np.abs(n_w).max()  # scaled first: a tiny normal's norm would underflow
     n_w = n_w / np.linalg.norm(n_w)
     if abs(n_w[up]) > 1e-9:
         raise UsageError(f"--normal must be horizontal (no {'xyz'[up]} component: the mirror plane is "

@@ -206,9 +206,12 @@ def _copy(m, v):
 
 def _paste(m, v):
     from mocap.edit.timeline import cut, paste
+    from mocap.edit.times import check_range
 
     clip = _read_clip(v, v.get("clip"))
-    clip = cut(clip, v.time("clip_start", clip) or 0, v.time("clip_end", clip))
+    a, b = check_range(v.time("clip_start", clip) or 0, v.time("clip_end", clip), clip.n_frames,
+                       clip.frame_time, ("--clip-start", "--clip-end"))
+    clip = cut(clip, a, b)
     return paste(m, clip, at=v.time("at"), replace=v.span("replace"), blend=_blend(v),
                  align=not v.flag("no_align"))
 

@@ -60,6 +60,14 @@ def check_cutoff(cutoff, fps: float, option: str = "--cutoff") -> float:
 
 
 MIN_CUTOFF_RATIO = 1e-6  # the lowest cutoff, as a fraction of the frame rate
+MAX_SIGMA = 1e6  # the widest Gaussian (frames): its kernel has 8 sigma + 1 taps
+
+
+def check_sigma(sigma, option: str = "--sigma") -> float:
+    s = check_positive(sigma, option, "a positive number of frames (or seconds, '0.02s')")
+    if s > MAX_SIGMA:
+        raise UsageError(f"{option} must be at most {MAX_SIGMA:,.0f} frames, got {sigma!r}")
+    return s
 
 
 def check_order(order, option: str = "--order") -> int:

@@ -150,6 +150,8 @@ def loop(motion: Motion, blend: int | None = None) -> Motion:
     Default blend: 0.5 s, at most (F - 1) // 2 frames."""
     f = motion.n_frames
     limit = (f - 1) // 2
+    if limit < 1:
+        raise UsageError(f"loop needs a clip of at least 3 frames (its end faded into its start), not {f}")
     if blend is None:
         blend = max(1, min(limit, int(round(0.5 / motion.frame_time))))
     if isinstance(blend, bool) or not isinstance(blend, (int, np.integer)) or not 1 <= blend <= limit:
