@@ -169,3 +169,31 @@ def test_round_trip_property(m):
     v1 = np.array(body.split()[1:], float)
     v2 = np.array(body2.split()[1:], float)
     np.testing.assert_allclose(v2, v1, rtol=0, atol=1.01e-10)
+
+
+def test_rotations_the_channels_cannot_hold_are_reported(tmp_path):
+    import warnings
+
+    from mocap.errors import MocapWarning
+    from mocap.io.bvh import rotation_loss
+    from mocap.rotations import quat_from_axis_angle
+
+    m = parse_bvh(CANONICAL)
+    # read back: every joint's rotation is what its channels say (1, 2 and 0 rotation channels included)
+    assert rotation_loss(m) == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MocapWarning)
+        write_bvh(m, tmp_path / "same.bvh")
+    # a turn about Y given to LeftLeg, which has Xrotation only, and one to Prop, which has no channels
+    rot = m.rotations.copy()
+    leg, prop = m.skeleton.names.index("LeftLeg"), m.skeleton.names.index("Prop")
+    rot[1, leg] = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.deg2rad(30.0))
+    rot[2, prop] = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), np.deg2rad(10.0))
+    bad = m.replace(rotations=rot)
+    lost = rotation_loss(bad)
+    assert [(name, round(deg, 6), frame) for name, deg, frame, _ in lost] == [("LeftLeg", 30.0, 1),
+                                                                             ("Prop", 10.0, 2)]
+    with pytest.warns(MocapWarning, match=r"joint 'LeftLeg' has rotation channels Xrotation, which cannot "
+                                          r"hold its rotation: written up to 30 degrees off \(frame 2\) "
+                                          r"\(and 1 more joints\)"):
+        write_bvh(bad, tmp_path / "lossy.bvh")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocap.errors import FormatError, MocapError
+from mocap.errors import FormatError, MocapError, MocapWarning
 from mocap.io._numformat import format_fixed, format_fixed_rows
 from mocap.io._numparse import NumberSyntaxError, parse_floats, quote_found
 from mocap.io.atomic import write_bytes_atomic
@@ -363,7 +363,54 @@ def write_bvh(motion: Motion, path: str | os.PathLike, *, order: str | None = No
         data = format_bvh(motion, order=order, precision=precision, units=units, up=up)
     except _UnwritableError as e:
         raise _WriteError(f"{path}: cannot write this motion as BVH: {e}") from None
-    return write_bytes_atomic(path, data, overwrite=overwrite)
+    out = write_bytes_atomic(path, data, overwrite=overwrite)
+    lost = rotation_loss(motion, up=up)
+    if lost:
+        import warnings
+
+        name, deg, frame, chans = lost[0]
+        more = f" (and {len(lost) - 1} more joints)" if len(lost) > 1 else ""
+        warnings.warn(MocapWarning(
+            f"{path}: joint {quote_found(name)} has rotation channels {chans or 'none'}, which cannot hold "
+            f"its rotation: written up to {deg:.3g} degrees off (frame {frame + 1}){more}"), stacklevel=2)
+    return out
+
+
+LOSS_DEG = 0.01  # rotations written further off than this (joints with fewer than 3 channels) are reported
+
+
+def rotation_loss(motion: Motion, up: str = "y") -> list[tuple[str, float, int, str]]:
+    """Joints whose rotation their BVH rotation channels cannot hold (fewer than three, or none): (name,
+    largest angle in degrees between the rotation and what the channels write, its frame, the channels),
+    worst first, those above ``LOSS_DEG``. Judged in the written frame (``up``)."""
+    from mocap.rotations import quat_angle, quat_from_axis_angle, quat_mul
+
+    sk = motion.skeleton
+    partial = [j for j, ch in enumerate(sk.channels) if sum(c in ROTATION_CHANNELS for c in ch) < 3]
+    if not partial or motion.n_frames == 0:
+        return []
+    m = change_up(motion, up)
+    channels = tuple(sk.channels[j] for j in partial)
+    sub = Skeleton(tuple(sk.names[j] for j in partial), np.full(len(partial), -1), sk.offsets[partial],
+                   channels)
+    values = _motion_to_channels(Motion(sub, m.rotations[:, partial], np.zeros((m.n_frames, 0, 3)),
+                                        m.frame_time), channels)
+    out, col = [], 0
+    for k, j in enumerate(partial):
+        q = np.zeros((m.n_frames, 4))
+        q[:, 0] = 1.0
+        for c in channels[k]:
+            if c in ROTATION_CHANNELS:  # as the reader composes them: in channel order (intrinsic)
+                axis = np.zeros(3)
+                axis[_AXIS[c[0]]] = 1.0
+                q = quat_mul(q, quat_from_axis_angle(axis, np.deg2rad(values[:, col])))
+            col += 1
+        err = np.degrees(quat_angle(q, m.rotations[:, j]))
+        f = int(np.argmax(err))
+        if err[f] > LOSS_DEG:
+            rot = " ".join(c for c in channels[k] if c in ROTATION_CHANNELS)
+            out.append((sk.names[j], float(err[f]), f, rot))
+    return sorted(out, key=lambda r: -r[1])
 
 
 class _UnwritableError(ValueError):
