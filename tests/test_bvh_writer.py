@@ -197,3 +197,15 @@ def test_rotations_the_channels_cannot_hold_are_reported(tmp_path):
                                           r"hold its rotation: written up to 30 degrees off \(frame 2\) "
                                           r"\(and 1 more joints\)"):
         write_bvh(bad, tmp_path / "lossy.bvh")
+
+
+def test_rotation_loss_of_joints_with_position_channels(tmp_path):
+    from mocap.io.bvh import rotation_loss
+
+    text = CANONICAL.replace("CHANNELS 1 Xrotation", "CHANNELS 4 Xposition Yposition Zposition Xrotation")
+    text = text.replace("CHANNELS 0", "CHANNELS 3 Xposition Yposition Zposition")
+    text = "\n".join(line if not line[:1].isdigit() and not line.startswith("-") else line + " 0 0 0 0 0 0"
+                     for line in text.splitlines())
+    m = parse_bvh(text)
+    assert rotation_loss(m) == []
+    write_bvh(m, tmp_path / "pos.bvh")  # no error, no warning: what was read can be written

@@ -216,7 +216,7 @@ def test_times_in_frames_or_seconds():
     assert parse_time("0.21s", 1 / 100, "--key", fractional=True) == pytest.approx(21.0)
     assert parse_time("12.5", 1 / 60, "--key", fractional=True) == 12.5
     for bad, needle in (("abc", "must be frames (120) or seconds"), ("1e400s", "must be a finite time"),
-                        ("99999999999999999999", "is 1e+20 frames away: at most 10,000,000,000 frames"),
+                        ("99999999999999999999", "frames away: at most 10,000,000,000 frames"),
                         (True, "must be frames")):
         with pytest.raises(UsageError) as e:
             parse_time(bad, 1 / 60, "--window")

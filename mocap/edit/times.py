@@ -25,7 +25,7 @@ def parse_time(value, frame_time: float, option: str, *, fractional: bool = Fals
     seconds are rounded to the nearest frame. Raises UsageError naming ``option`` otherwise."""
     t = _parse(value, frame_time, option, fractional)
     if abs(t) > MAX_FRAMES:
-        raise UsageError(f"{option} {value!r} is {abs(t):.4g} frames away: at most {MAX_FRAMES:,} frames")
+        raise UsageError(f"{option} {value!r} is {abs(t):,.0f} frames away: at most {MAX_FRAMES:,} frames")
     return t
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from mocap.edit.filters import butterworth, butterworth_rows
 from mocap.edit.interpolate import check_method, sample, sample_lowpassed
-from mocap.edit.signals import check_cutoff, check_positive
+from mocap.edit.signals import MIN_CUTOFF_RATIO, butterworth_pad, check_cutoff, check_positive
 from mocap.errors import UsageError
 from mocap.motion import Motion
 
@@ -34,7 +34,13 @@ def _antialias_cutoff(motion: Motion, step: float, lowpass: bool) -> float | Non
     where no low-pass is needed (step <= 1, ``lowpass`` False, or under 3 frames)."""
     if not lowpass or step <= 1.0 + 1e-12 or motion.n_frames < 3:
         return None
-    return check_cutoff(ANTIALIAS * motion.fps / (2.0 * step), motion.fps)
+    return _cutoff_for(motion.fps, step)
+
+
+def _cutoff_for(fps: float, rate: float) -> float:
+    """The anti-alias cutoff (Hz) for reading a take at ``fps`` ``rate`` times as fast (no lower than
+    the filters take: at such rates the low-pass is the take's mean anyway)."""
+    return check_cutoff(max(ANTIALIAS * fps / (2.0 * rate), fps * MIN_CUTOFF_RATIO * (1 + 1e-9)), fps)
 
 
 _CHECK_ANGLE = 0.01  # degrees: how closely the output's interpolant must reproduce the input's rotations
@@ -120,8 +126,8 @@ def _sample_uniform(motion: Motion, step: float, n: int, frame_time: float, meth
     return sample(butterworth(motion, cutoff, order=ANTIALIAS_ORDER), src, frame_time, method)
 
 
-MAX_OUTPUT_FRAMES = 10_000_000  # the longest result (as the reconstruction's max_frames)
-MAX_OUTPUT_VALUES = 1 << 28  # and the most numbers in it (2 GiB of float64)
+MAX_OUTPUT_FRAMES = 10_000_000  # the longest result (as the reconstruction's max_frames) ...
+MAX_OUTPUT_VALUES = 1 << 28  # and the most numbers in it (2 GiB of float64), or the input's size if more
 
 
 def _count(span: float, motion: Motion | None = None, what: str = "the result") -> int:
@@ -131,8 +137,10 @@ def _count(span: float, motion: Motion | None = None, what: str = "the result") 
         span = 1e15
     n = int(math.floor(span + 1e-6)) + 1
     if motion is not None:
-        values = n * (motion.rotations.shape[1] * 4 + motion.positions.shape[1] * 3)
-        if n > MAX_OUTPUT_FRAMES or values > MAX_OUTPUT_VALUES:
+        per_frame = motion.rotations.shape[1] * 4 + motion.positions.shape[1] * 3
+        values = n * per_frame
+        if n > max(MAX_OUTPUT_FRAMES, motion.n_frames) or values > max(MAX_OUTPUT_VALUES,
+                                                                         motion.n_frames * per_frame):
             raise UsageError(f"{what} would have {n:,} frames ({values * 8 / 2**30:,.1f} GiB): at most "
                              f"{MAX_OUTPUT_FRAMES:,} frames and {MAX_OUTPUT_VALUES * 8 / 2**30:.0f} GiB")
     return n
@@ -220,13 +228,13 @@ _LEVEL_FADE = 1.1  # each level fades in over rates L to 1.1 L (from the level b
 def _at(motion: Motion, src: np.ndarray, rate: float, method: str) -> tuple[np.ndarray, np.ndarray]:
     """(rotations, positions) at the increasing source frames ``src`` of the motion, low-passed for reading
     it ``rate`` times as fast (none for a rate of 1). Only the source frames around ``src`` are read, with
-    margins where the filter's and the spline's end effects have died out (six cutoff periods; 48
-    frames)."""
+    margins where the filter's and the spline's end effects have died out (the Butterworth's padding,
+    below 1e-14, and 48 frames)."""
     if rate <= 1.0:
         cutoff, margin = None, 48
     else:
-        cutoff = check_cutoff(ANTIALIAS * motion.fps / (2.0 * rate), motion.fps)
-        margin = int(math.ceil(6.0 * motion.fps / cutoff)) + 48
+        cutoff = _cutoff_for(motion.fps, rate)
+        margin = butterworth_pad(motion.fps, cutoff, ANTIALIAS_ORDER) + 48  # its transient dies out there
     lo = max(0, int(math.floor(src[0])) - margin)
     hi = min(motion.n_frames, int(math.ceil(src[-1])) + 1 + margin)
     part = _frames(motion, lo, hi)

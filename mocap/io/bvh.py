@@ -363,8 +363,8 @@ def write_bvh(motion: Motion, path: str | os.PathLike, *, order: str | None = No
         data = format_bvh(motion, order=order, precision=precision, units=units, up=up)
     except _UnwritableError as e:
         raise _WriteError(f"{path}: cannot write this motion as BVH: {e}") from None
+    lost = rotation_loss(motion, up=up)  # before writing: nothing after the file is in place can fail
     out = write_bytes_atomic(path, data, overwrite=overwrite)
-    lost = rotation_loss(motion, up=up)
     if lost:
         import warnings
 
@@ -390,7 +390,7 @@ def rotation_loss(motion: Motion, up: str = "y") -> list[tuple[str, float, int, 
     if not partial or motion.n_frames == 0:
         return []
     m = change_up(motion, up)
-    channels = tuple(sk.channels[j] for j in partial)
+    channels = tuple(tuple(c for c in sk.channels[j] if c in ROTATION_CHANNELS) for j in partial)
     sub = Skeleton(tuple(sk.names[j] for j in partial), np.full(len(partial), -1), sk.offsets[partial],
                    channels)
     values = _motion_to_channels(Motion(sub, m.rotations[:, partial], np.zeros((m.n_frames, 0, 3)),
@@ -399,17 +399,15 @@ def rotation_loss(motion: Motion, up: str = "y") -> list[tuple[str, float, int, 
     for k, j in enumerate(partial):
         q = np.zeros((m.n_frames, 4))
         q[:, 0] = 1.0
-        for c in channels[k]:
-            if c in ROTATION_CHANNELS:  # as the reader composes them: in channel order (intrinsic)
-                axis = np.zeros(3)
-                axis[_AXIS[c[0]]] = 1.0
-                q = quat_mul(q, quat_from_axis_angle(axis, np.deg2rad(values[:, col])))
+        for c in channels[k]:  # as the reader composes them: in channel order (intrinsic)
+            axis = np.zeros(3)
+            axis[_AXIS[c[0]]] = 1.0
+            q = quat_mul(q, quat_from_axis_angle(axis, np.deg2rad(values[:, col])))
             col += 1
         err = np.degrees(quat_angle(q, m.rotations[:, j]))
         f = int(np.argmax(err))
         if err[f] > LOSS_DEG:
-            rot = " ".join(c for c in channels[k] if c in ROTATION_CHANNELS)
-            out.append((sk.names[j], float(err[f]), f, rot))
+            out.append((sk.names[j], float(err[f]), f, " ".join(channels[k])))
     return sorted(out, key=lambda r: -r[1])
 
 
