@@ -87,6 +87,11 @@ def test_round_trips_on_real_takes():
             assert deg < 1e-4, name
         deg, _ = _common(speed(speed(m, 0.5, fps="same"), 2, fps="same"), m)
         assert deg < 1e-6, name
+        # up by a non-whole factor (2.5, 3.33): the way down reads between the up-sampled frames and misses
+        # by up to 0.16 degrees, inside the check's 0.25: no low-pass (it would take 2.3 degrees away)
+        for up in (75, 100):
+            deg, _ = _common(resample(resample(m, up), m.fps), m)
+            assert deg < 0.2, (name, up)
 
 
 def test_the_low_pass_is_kept_where_the_samples_miss_content():

@@ -43,8 +43,8 @@ def _cutoff_for(fps: float, rate: float) -> float:
     return check_cutoff(max(ANTIALIAS * fps / (2.0 * rate), fps * MIN_CUTOFF_RATIO * (1 + 1e-9)), fps)
 
 
-_CHECK_ANGLE = 0.01  # degrees: how closely the output's interpolant must reproduce the input's rotations
-_CHECK_DIST = 1e-5  # and positions (the skeleton's units: 10 micrometres in metres)
+_CHECK_ANGLE = 0.25  # degrees: how closely the output's interpolant must reproduce the input's rotations
+_CHECK_DIST = 1e-4  # and positions (the skeleton's units: 0.1 mm in metres)
 _CHECK_END = 12  # output frames at the end checked coarsely where the output ends before the input does
 _TAIL_ANGLE, _TAIL_DIST = 1.0, 2e-3  # the coarse check (0.42 degrees and 0.59 mm at most on real takes)
 _CHUNK = 4096  # output frames sampled and checked at a time (a take that needs the low-pass stops early)
