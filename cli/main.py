@@ -7,6 +7,7 @@ No traceback is printed unless ``--debug`` is given.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from mocap import __version__
@@ -47,33 +48,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
 def _one_line_warnings(debug: bool):
-    """Context for a command: the library's warnings (``MocapWarning``) shown every time (unless a filter
-    of the user's says otherwise) as one ``warning: ...`` line on stderr (with ``--debug``, as Python shows
-    them: where they were raised). Filters and formatting are restored afterwards."""
-    import contextlib
+    """For a command: the library's warnings (``MocapWarning``) shown every time (unless a filter of the
+    user's says otherwise) as one ``warning: ...`` line on stderr (with ``--debug``, as Python shows them:
+    where they were raised). Filters and formatting are restored afterwards."""
     import warnings
 
     from mocap.errors import MocapWarning
 
-    @contextlib.contextmanager
-    def scope():
-        shown = warnings.formatwarning
+    shown = warnings.formatwarning
 
-        def one_line(message, category, filename, lineno, line=None):
-            if issubclass(category, MocapWarning) and not debug:
-                return f"warning: {message}\n"
-            return shown(message, category, filename, lineno, line)
+    def one_line(message, category, filename, lineno, line=None):
+        if issubclass(category, MocapWarning) and not debug:
+            return f"warning: {message}\n"
+        return shown(message, category, filename, lineno, line)
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("always", MocapWarning, append=True)  # every seam of a batch
-            warnings.formatwarning = one_line
-            try:
-                yield
-            finally:
-                warnings.formatwarning = shown
-
-    return scope()
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", MocapWarning, append=True)  # every seam of a batch
+        warnings.formatwarning = one_line
+        try:
+            yield
+        finally:
+            warnings.formatwarning = shown
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -90,12 +90,13 @@ def _weights(a: Motion, wa, wb, sides, n: int, what: str) -> np.ndarray:
     margin = max(4 * (n + 1), int(round(2.0 / a.frame_time)))
     near = [(m, slice(-margin, None) if sl.start == -1 else slice(0, margin)) for m, sl in sides]
     limit = max(_max_speed(m, sl) for m, sl in near)
+    whole = not any(m.n_frames > margin for m, _ in sides)  # the near parts are the whole clips
+    if limit <= 0.0 and not whole:  # held poses near the seam: the clips' own speed
+        limit, whole = max(_max_speed(m, slice(None)) for m, _ in sides), True
     if limit <= 0.0:  # held poses: any fade moves faster than they do; plain smoothstep
-        limit = max(_max_speed(m, slice(None)) for m, _ in sides)
-        if limit <= 0.0:
-            return ease_weights(n)
+        return ease_weights(n)
     w, peak = seam_weights(a.skeleton, *wa, *wb, a.frame_time, limit)
-    if peak > limit and any(m.n_frames > margin for m, _ in sides):
+    if peak > limit and not whole:
         limit = max(_max_speed(m, slice(None)) for m, _ in sides)
         w, peak = seam_weights(a.skeleton, *wa, *wb, a.frame_time, limit)
     if peak > limit * (1.0 + 1e-9):

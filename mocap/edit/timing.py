@@ -19,6 +19,7 @@ import numpy as np
 
 from mocap.edit.filters import butterworth, butterworth_rows
 from mocap.edit.interpolate import check_method, sample, sample_lowpassed
+from mocap.edit.markers import contiguous_runs
 from mocap.edit.signals import MIN_CUTOFF_RATIO, butterworth_pad, check_cutoff, check_positive
 from mocap.errors import UsageError
 from mocap.motion import Motion
@@ -110,17 +111,23 @@ def _plain_if_faithful(motion: Motion, step: float, n: int, frame_time: float, m
 def _sample_uniform(motion: Motion, step: float, n: int, frame_time: float, method: str,
                     lowpass: bool) -> Motion:
     """``n`` output frames, one every ``step`` source frames: low-passed where ``step`` reads the input
-    faster than its rate (unless the plain samples already hold all of it, ``_plain_if_faithful``). For the
-    cubic the low-pass and the spline are fused (``sample_lowpassed``): the same result, two transposes
-    fewer."""
+    faster than its rate (unless the plain samples already hold all of it, ``_plain_if_faithful``)."""
     src = np.arange(n) * step
     cutoff = _antialias_cutoff(motion, step, lowpass) if n > 1 else None  # one frame: nothing to alias
     if cutoff is None:
         return sample(motion, src, frame_time, method)
     plain = _plain_if_faithful(motion, step, n, frame_time, method)
-    if plain is not None:
-        return plain
-    if method == "cubic":
+    return plain if plain is not None else _lowpassed(motion, src, frame_time, cutoff, method)
+
+
+def _lowpassed(motion: Motion, src: np.ndarray, frame_time: float, cutoff: float | None,
+               method: str) -> Motion:
+    """The motion low-passed at ``cutoff`` (the anti-alias filter; None: not filtered) and sampled at
+    source frames ``src``. For the cubic the low-pass and the spline are fused (``sample_lowpassed``): the
+    same result, two transposes fewer."""
+    if cutoff is None:
+        return sample(motion, src, frame_time, method)
+    if method == "cubic" and motion.n_frames > 2:
         fn, mean_window = butterworth_rows(motion.fps, cutoff, ANTIALIAS_ORDER)
         return sample_lowpassed(motion, src, frame_time, fn, mean_window)
     return sample(butterworth(motion, cutoff, order=ANTIALIAS_ORDER), src, frame_time, method)
@@ -237,14 +244,7 @@ def _at(motion: Motion, src: np.ndarray, rate: float, method: str) -> tuple[np.n
         margin = butterworth_pad(motion.fps, cutoff, ANTIALIAS_ORDER) + 48  # its transient dies out there
     lo = max(0, int(math.floor(src[0])) - margin)
     hi = min(motion.n_frames, int(math.ceil(src[-1])) + 1 + margin)
-    part = _frames(motion, lo, hi)
-    if cutoff is None:
-        m = sample(part, src - lo, motion.frame_time, method)
-    elif method == "cubic" and part.n_frames > 2:
-        fn, mean_window = butterworth_rows(part.fps, cutoff, ANTIALIAS_ORDER)
-        m = sample_lowpassed(part, src - lo, motion.frame_time, fn, mean_window)
-    else:
-        m = sample(butterworth(part, cutoff, order=ANTIALIAS_ORDER), src - lo, motion.frame_time, method)
+    m = _lowpassed(_frames(motion, lo, hi), src - lo, motion.frame_time, cutoff, method)
     return m.rotations, m.positions
 
 
@@ -258,12 +258,6 @@ def _nlerp(r0: np.ndarray, r1: np.ndarray, w: np.ndarray) -> np.ndarray:
     same = (r0 == r1).all(axis=-1)  # a joint both levels agree on (a constant one) keeps its value exactly
     r[same] = r0[same]
     return r
-
-
-def _runs(mask: np.ndarray):
-    """(start, stop) of each run of True in a 1-D boolean array."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True)
 
 
 def _sample_warped(motion: Motion, src: np.ndarray, rate: np.ndarray, method: str) -> Motion:
@@ -289,7 +283,7 @@ def _sample_warped(motion: Motion, src: np.ndarray, rate: np.ndarray, method: st
     pos = np.empty((k_out,) + motion.positions.shape[1:])
     for j in range(levels.size):
         # this level's own frames, and the frames of the next level fading in from it
-        for a, b in _runs((own == j) | ((own == j + 1) & (fade < 1.0))):
+        for a, b in contiguous_runs((own == j) | ((own == j + 1) & (fade < 1.0))):
             r, p = _at(motion, src[a:b], float(levels[j]), method)
             # own frames take this level, and so (for now) do the next level's frames fading in from it;
             # own frames still fading in blend it with the level below, stored there on the last pass

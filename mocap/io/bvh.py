@@ -383,7 +383,7 @@ def rotation_loss(motion: Motion, up: str = "y") -> list[tuple[str, float, int, 
     """Joints whose rotation their BVH rotation channels cannot hold (fewer than three, or none): (name,
     largest angle in degrees between the rotation and what the channels write, its frame, the channels),
     worst first, those above ``LOSS_DEG``. Judged in the written frame (``up``)."""
-    from mocap.rotations import quat_angle, quat_from_axis_angle, quat_mul
+    from mocap.rotations import quat_angle
 
     sk = motion.skeleton
     partial = [j for j, ch in enumerate(sk.channels) if sum(c in ROTATION_CHANNELS for c in ch) < 3]
@@ -393,21 +393,13 @@ def rotation_loss(motion: Motion, up: str = "y") -> list[tuple[str, float, int, 
     channels = tuple(tuple(c for c in sk.channels[j] if c in ROTATION_CHANNELS) for j in partial)
     sub = Skeleton(tuple(sk.names[j] for j in partial), np.full(len(partial), -1), sk.offsets[partial],
                    channels)
-    values = _motion_to_channels(Motion(sub, m.rotations[:, partial], np.zeros((m.n_frames, 0, 3)),
-                                        m.frame_time), channels)
-    out, col = [], 0
-    for k, j in enumerate(partial):
-        q = np.zeros((m.n_frames, 4))
-        q[:, 0] = 1.0
-        for c in channels[k]:  # as the reader composes them: in channel order (intrinsic)
-            axis = np.zeros(3)
-            axis[_AXIS[c[0]]] = 1.0
-            q = quat_mul(q, quat_from_axis_angle(axis, np.deg2rad(values[:, col])))
-            col += 1
-        err = np.degrees(quat_angle(q, m.rotations[:, j]))
-        f = int(np.argmax(err))
-        if err[f] > LOSS_DEG:
-            out.append((sk.names[j], float(err[f]), f, " ".join(channels[k])))
+    rot = m.rotations[:, partial]
+    values = _motion_to_channels(Motion(sub, rot, np.zeros((m.n_frames, 0, 3)), m.frame_time), channels)
+    written = _channels_to_motion(values, sub)[0]  # what a reader gets back from those channels
+    err = np.degrees(quat_angle(written, rot))  # (F, partial)
+    worst = err.argmax(axis=0)
+    out = [(sk.names[j], float(err[f, k]), int(f), " ".join(channels[k]))
+           for k, (j, f) in enumerate(zip(partial, worst, strict=True)) if err[f, k] > LOSS_DEG]
     return sorted(out, key=lambda r: -r[1])
 
 
@@ -417,7 +409,6 @@ class _UnwritableError(ValueError):
 
 class _WriteError(MocapError, ValueError):
     """`write_bvh` on a motion BVH cannot hold: one line for the command line, a ValueError for callers."""
-
 
 
 def format_bvh(motion: Motion, *, order: str | None = None, precision: int = 6, units: str = "cm",
